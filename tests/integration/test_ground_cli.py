@@ -4,8 +4,6 @@ clear error line, non-zero exits, per-vehicle reports with --all."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import stat
@@ -13,16 +11,14 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from unittest import mock
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from ground_fake import FakeFleet, FakeVehicle, default_params, free_udp_port
+from helpers import Result, run_cli_inprocess
 
-from gcs.cli import main as cli_main
 from gcs.paramdefs import PARAMS
 
 pytestmark = pytest.mark.timeout(90)
@@ -35,35 +31,13 @@ def _keys_dir(tmp_path, monkeypatch):
     monkeypatch.delenv("GCS_CONNECT", raising=False)
 
 
-@dataclass
-class Result:
-    returncode: int
-    stdout: str
-    stderr: str
-
-
-def run(port: int, *args: str, wait: float | None = 0.6, timeout: float = 30.0) -> Result:
-    """Run the real CLI entry point (gcs.cli.main.main) in this process: same argument
-    parsing, error handling and exit codes as the console script, without ~1 s of start-up
-    per call (the stand-in vehicles run in threads, the sockets are real)."""
-    argv = ["gcs", *args, "-c", f"udpin:127.0.0.1:{port}"]
+def run(port: int, *args: str, wait: float | None = 0.6) -> Result:
+    """The real CLI entry point in this process (helpers.run_cli_inprocess) against the
+    stand-in vehicles on ``port`` (they run in threads, the sockets are real)."""
+    argv = [*args, "-c", f"udpin:127.0.0.1:{port}"]
     if wait is not None:
         argv += ["--wait", str(wait)]
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with (
-        mock.patch.object(sys, "argv", argv),
-        mock.patch.dict(os.environ, {"COLUMNS": "200", "NO_COLOR": "1", "TERM": "dumb"}),
-        contextlib.redirect_stdout(out),
-        contextlib.redirect_stderr(err),
-    ):
-        try:
-            cli_main.main()
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    r = Result(code, out.getvalue(), err.getvalue())
-    assert "Traceback" not in r.stderr, r.stderr
-    return r
+    return run_cli_inprocess(*argv)
 
 
 def run_plain(*args: str):

@@ -5,13 +5,13 @@ short missions, all figures measured on the simulator's truth."""
 import csv
 import json
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import scenario_copy
 
 from gcs.experiments.launch import read_truth
 from gcs.fields import SignalField
@@ -19,16 +19,6 @@ from gcs.fields import SignalField
 ROOT = Path(__file__).resolve().parents[2]
 SCEN = ROOT / "hil_configs" / "scenarios"
 VEH = ROOT / "hil_configs" / "vehicles" / "mk1.toml"
-
-
-def _copy(name: str, tmp: Path, **repl: str) -> Path:
-    text = (SCEN / name).read_text().replace('"../vehicles/mk1.toml"', json.dumps(str(VEH)))
-    for key, val in repl.items():
-        text, n = re.subn(rf"(?m)^{key} = .*$", f"{key} = {val}", text)
-        assert n, key
-    out = tmp / name
-    out.write_text(text)
-    return out
 
 
 def _run(*args: str, timeout: float = 170, fps: float = 15, speed: float = 1) -> dict:
@@ -46,7 +36,7 @@ def _run(*args: str, timeout: float = 170, fps: float = 15, speed: float = 1) ->
 def test_formation_flight_reaches_the_target_without_violations(tmp_path):
     # the line of three (1.2 m spacing, side cameras) 3 m north: a follow tree through the
     # cameras, the odometry leader, the MPC at 10 Hz from the reported states
-    scen = _copy("formation_passage.toml", tmp_path, targets_m="[[3.0, 0.0, -1.0]]")
+    scen = scenario_copy("formation_passage.toml", tmp_path, targets_m="[[3.0, 0.0, -1.0]]")
     d = _run("formation", str(scen), "--runs", str(tmp_path / "runs"))
     assert d["reached_target"] and d["end_error_m"] <= 0.5
     assert d["obstacle_violations"] == 0 and d["collisions"] == 0 and d["crashed"] == []
@@ -63,7 +53,7 @@ def test_formation_flight_reaches_the_target_without_violations(tmp_path):
 @pytest.mark.timeout(200)
 def test_fss_flight_keeps_the_hard_limits_and_writes_fig26(tmp_path):
     # the vehicles hover on odometry (no camera in the loop): 2x real time, 5 fps cameras
-    scen = _copy("fss_paper.toml", tmp_path)
+    scen = scenario_copy("fss_paper.toml", tmp_path)
     d = _run("fss", str(scen), "--iterations", "2", "--runs", str(tmp_path / "runs"), fps=5,
              speed=2)  # fmt: skip
     assert d["iterations"] == 2 and len(d["cost_per_iteration"]) == 2
@@ -123,7 +113,7 @@ def test_fss_flight_keeps_the_hard_limits_and_writes_fig26(tmp_path):
 def test_coverage_flight_uploads_and_flies_the_missions(tmp_path):
     # the companions fly streamed odometry set-points (no camera in the loop): 5 fps cameras;
     # real time (at 2x one run of three broke a hard constraint for 0.35 s: not kept up)
-    scen = _copy("coverage_paper.toml", tmp_path, iterations="4", particles="6")
+    scen = scenario_copy("coverage_paper.toml", tmp_path, iterations="4", particles="6")
     d = _run("coverage", str(scen), "--runs", str(tmp_path / "runs"), fps=5)
     assert d["uploaded"] == {"1": "ok", "2": "ok", "3": "ok"}
     assert d["constraint_violations"] == 0 and d["collisions"] == 0 and d["crashed"] == []

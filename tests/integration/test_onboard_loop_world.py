@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import minimal_vehicle_cfg
 
 from gcs.clock import SimClock
-from gcs.config import CameraMount, VehicleConfig
+from gcs.config import CameraMount
 from gcs.onboard.estimator import FlowSample
 from gcs.onboard.failsafe import Mode
 from gcs.onboard.loop import OnboardLoop
@@ -16,21 +17,6 @@ from gcs.onboard.targets import TargetManager, parse_target
 from gcs.types import AttitudeSetpoint, BoardTelemetry, Detection
 
 sim_world = pytest.importorskip("gcs.sim_vehicle.world")
-
-
-def vehicle_cfg(**kw) -> VehicleConfig:
-    data = {
-        "name": "t1",
-        "sysid": 1,
-        "board": {"protocol": "mavlink", "url": "udpin:127.0.0.1:1"},
-        "camera": {
-            "source": "sim://127.0.0.1:1",
-            "calibration": "hil_configs/cameras/caspa_640x480.yaml",
-            "mount": {"position_m": (0.1, 0.0, 0.0), "facing": "forward"},
-        },
-    }
-    data.update(kw)
-    return VehicleConfig.model_validate(data, context={"base_dir": "."})
 
 
 class WorldBoard:
@@ -135,7 +121,7 @@ def run(cfg, target, seconds, *, cut_vision_at=None, kill_board_at=None, seed=0,
 
 
 def test_takeoff_and_hold_2_5_m_from_static_pattern():
-    cfg = vehicle_cfg()
+    cfg = minimal_vehicle_cfg()
     world, loop, board, errs = run(cfg, "pattern:0@2.6,0,0", 22.0)
     v = world.vehicle(0)
     assert not v.crashed and not v.on_ground
@@ -146,7 +132,7 @@ def test_takeoff_and_hold_2_5_m_from_static_pattern():
 
 
 def test_detection_loss_holds_then_lands_without_crash():
-    cfg = vehicle_cfg(failsafe={"detection_hold_s": 1.0, "detection_land_s": 3.0})
+    cfg = minimal_vehicle_cfg(failsafe={"detection_hold_s": 1.0, "detection_land_s": 3.0})
     world, loop, _board, _ = run(cfg, "pattern:0@2.6,0,0", 24.0, cut_vision_at=12.0)
     seq = [(tr.new, round(tr.time_s, 1)) for tr in loop.fs.transitions]
     modes = [m for m, _ in seq]
@@ -169,7 +155,7 @@ def test_ground_link_lost_keeps_the_path_and_hovers_at_its_end(tmp_path):
         r._last_gcs = 0.0  # a ground station was heard at t=0, then never again
         return r
 
-    cfg = vehicle_cfg()
+    cfg = minimal_vehicle_cfg()
     world, loop, _b, _ = run(cfg, "path:0,0,-1.5;3,0,-1.5@0.5", 16.0, relay=relay)
     assert loop.fs.ground_lost
     assert "keeping the task" in loop.fs.ground_events[0][1]

@@ -2,12 +2,12 @@
 
 import json
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from helpers import scenario_copy
 
 ROOT = Path(__file__).resolve().parents[2]
 SCEN = ROOT / "hil_configs" / "scenarios"
@@ -26,18 +26,8 @@ def _gcs(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     )
 
 
-def _copy(name: str, tmp: Path, **repl: str) -> Path:
-    text = (SCEN / name).read_text().replace('"../vehicles/mk1.toml"', json.dumps(str(VEH)))
-    for key, val in repl.items():
-        text, n = re.subn(rf"(?m)^{key} = .*$", f"{key} = {val}", text)
-        assert n, key
-    out = tmp / name
-    out.write_text(text)
-    return out
-
-
 def test_plan_fss_json_and_files(tmp_path):
-    scen = _copy("fss_paper.toml", tmp_path, iterations="8")
+    scen = scenario_copy("fss_paper.toml", tmp_path, iterations="8")
     r = _gcs("plan", "fss", str(scen), "--json", "--out", str(tmp_path / "out"))
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
@@ -51,7 +41,7 @@ def test_plan_fss_json_and_files(tmp_path):
 
 
 def test_plan_coverage_json_plot_missions(tmp_path):
-    scen = _copy("coverage_paper.toml", tmp_path, iterations="6", particles="8")
+    scen = scenario_copy("coverage_paper.toml", tmp_path, iterations="6", particles="8")
     png, mis = tmp_path / "c.png", tmp_path / "m.json"
     r = _gcs("plan", "coverage", str(scen), "--json", "--plot", str(png), "--missions", str(mis))
     assert r.returncode == 0, r.stderr
@@ -67,7 +57,7 @@ def test_plan_coverage_json_plot_missions(tmp_path):
 
 
 def test_plan_formation_json(tmp_path):
-    scen = _copy("formation_line.toml", tmp_path, targets_m="[[3.0, 0.0, -1.0]]")
+    scen = scenario_copy("formation_line.toml", tmp_path, targets_m="[[3.0, 0.0, -1.0]]")
     r = _gcs("plan", "formation", str(scen), "--json", "--plot", str(tmp_path / "f.png"))
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
@@ -94,7 +84,7 @@ def test_wrong_planner_is_a_clear_error(tmp_path):
 @pytest.mark.parametrize("bad", ["particles = 1", "cell_m = -0.1"])
 def test_bad_params_name_the_field(tmp_path, bad):
     key = bad.split(" = ")[0]
-    scen = _copy("coverage_paper.toml", tmp_path, **{key: bad.split(" = ")[1]})
+    scen = scenario_copy("coverage_paper.toml", tmp_path, **{key: bad.split(" = ")[1]})
     r = _gcs("plan", "coverage", str(scen))
     assert r.returncode == 2
     assert f"params.{key}" in r.stderr and "Traceback" not in r.stderr

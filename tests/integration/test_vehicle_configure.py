@@ -5,19 +5,14 @@ an unpersisted write reported as failure; and against the real stack — `gcs si
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
-import os
 import sys
 import threading
-from dataclasses import dataclass
 from pathlib import Path
-from unittest import mock
 
 import pytest
+from helpers import Result, run_cli_inprocess
 
-from gcs.cli import main as cli_main
 from gcs.clock import WallClock
 from gcs.config import load_vehicle
 from gcs.onboard.failsafe import Mode
@@ -33,31 +28,9 @@ ROOT = Path(__file__).resolve().parents[2]
 PX4 = ROOT / "hil_configs" / "vehicles" / "px4_1.toml"
 
 
-@dataclass
-class Result:
-    returncode: int
-    stdout: str
-    stderr: str
-
-
 def run(port: int, *args: str, wait: float = 1.0) -> Result:
-    """The real CLI entry point in this process (as tests/integration/test_ground_cli.py)."""
-    argv = ["gcs", *args, "-c", f"udpin:127.0.0.1:{port}", "--wait", str(wait)]
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with (
-        mock.patch.object(sys, "argv", argv),
-        mock.patch.dict(os.environ, {"COLUMNS": "200", "NO_COLOR": "1", "TERM": "dumb"}),
-        contextlib.redirect_stdout(out),
-        contextlib.redirect_stderr(err),
-    ):
-        try:
-            cli_main.main()
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    r = Result(code, out.getvalue(), err.getvalue())
-    assert "Traceback" not in r.stderr, r.stderr
-    return r
+    """The real CLI entry point in this process (helpers.run_cli_inprocess)."""
+    return run_cli_inprocess(*args, "-c", f"udpin:127.0.0.1:{port}", "--wait", str(wait))
 
 
 def wanted_toml(tmp_path: Path, sysid: int) -> Path:

@@ -6,9 +6,9 @@ and its estimate is the one of in-order processing."""
 from __future__ import annotations
 
 import numpy as np
+from helpers import minimal_vehicle_cfg
 
 from gcs.clock import SimClock
-from gcs.config import VehicleConfig
 from gcs.onboard.estimator import EstimatorParams, FlowSample, RelativeEstimator
 from gcs.onboard.failsafe import Mode
 from gcs.onboard.loop import OnboardLoop
@@ -16,20 +16,6 @@ from gcs.onboard.targets import TargetManager, parse_target
 from gcs.types import AttitudeSetpoint, BoardTelemetry, Detection
 
 PERIOD = 1 / 30
-
-
-def _cfg() -> VehicleConfig:
-    data = {
-        "name": "t1",
-        "sysid": 1,
-        "board": {"protocol": "mavlink", "url": "udpin:127.0.0.1:1"},
-        "camera": {
-            "source": "sim://127.0.0.1:1",
-            "calibration": "hil_configs/cameras/caspa_640x480.yaml",
-            "mount": {"position_m": (0.1, 0.0, 0.0), "facing": "forward"},
-        },
-    }
-    return VehicleConfig.model_validate(data, context={"base_dir": "."})
 
 
 class _Board:
@@ -72,7 +58,7 @@ class _Flow:
 
 
 def test_step_inputs_enter_in_time_order_without_replays_and_match_in_order_processing():
-    cfg = _cfg()
+    cfg = minimal_vehicle_cfg()
     clock = SimClock()
     board, flow = _Board(clock), _Flow()
     loop = OnboardLoop(
