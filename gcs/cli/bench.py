@@ -42,35 +42,57 @@ KEYS = (
 )
 
 
-def _stats(name, detector, res, times, n_expected, n_found, fp, errs, dists, wrong=0, ids=0):
-    import numpy as np
+class _Tally:
+    """What one bench case counts: per-frame times, position errors against the truth, the
+    distances they relate to, detections found, false positives, IDs read and wrong IDs."""
 
-    t = np.asarray(times)
-    e = np.asarray(errs, dtype=float)
-    d = np.asarray(dists, dtype=float)
-    pct = 100 * e / d if e.size else e
+    def __init__(self) -> None:
+        self.times: list[float] = []
+        self.errs: list[float] = []
+        self.dists: list[float] = []
+        self.found = self.fp = self.wrong = self.ids = 0
 
-    def agg(a, f):
-        return float(f(a)) if a.size else None
+    def hit(self, position, truth, pid_read=None, pid_true=None) -> None:
+        """A detection at ``position`` of the pattern at ``truth`` (camera frame [m])."""
+        import numpy as np
 
-    return {
-        "case": name,
-        "detector": detector,
-        "resolution": res,
-        "frames": len(times),
-        "median_ms": float(np.median(t)),
-        "p99_ms": float(np.percentile(t, 99)),
-        "detection_rate": (n_found / n_expected) if n_expected else None,
-        "false_positives": int(fp),
-        "wrong_ids": int(wrong),
-        "ids_read": int(ids),
-        "pos_err_median_m": agg(e, np.median),
-        "pos_err_mean_m": agg(e, np.mean),
-        "pos_err_max_m": agg(e, np.max),
-        "pos_err_median_pct": agg(pct, np.median),
-        "pos_err_mean_pct": agg(pct, np.mean),
-        "pos_err_max_pct": agg(pct, np.max),
-    }
+        truth = np.asarray(truth, float)
+        self.found += 1
+        self.errs.append(float(np.linalg.norm(np.asarray(position, float) - truth)))
+        self.dists.append(float(np.linalg.norm(truth)))
+        if pid_read is not None:
+            self.ids += 1
+            self.wrong += pid_read != pid_true
+
+    def stats(self, name: str, detector: str, res: str, n_expected: int) -> dict:
+        import numpy as np
+
+        t = np.asarray(self.times)
+        e = np.asarray(self.errs, dtype=float)
+        d = np.asarray(self.dists, dtype=float)
+        pct = 100 * e / d if e.size else e
+
+        def agg(a, f):
+            return float(f(a)) if a.size else None
+
+        return {
+            "case": name,
+            "detector": detector,
+            "resolution": res,
+            "frames": len(self.times),
+            "median_ms": float(np.median(t)),
+            "p99_ms": float(np.percentile(t, 99)),
+            "detection_rate": (self.found / n_expected) if n_expected else None,
+            "false_positives": int(self.fp),
+            "wrong_ids": int(self.wrong),
+            "ids_read": int(self.ids),
+            "pos_err_median_m": agg(e, np.median),
+            "pos_err_mean_m": agg(e, np.mean),
+            "pos_err_max_m": agg(e, np.max),
+            "pos_err_median_pct": agg(pct, np.median),
+            "pos_err_mean_pct": agg(pct, np.mean),
+            "pos_err_max_pct": agg(pct, np.max),
+        }
 
 
 class _Aruco:
@@ -252,18 +274,13 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
             R = facing_rotation(0.5 * s * 2 * math.pi, math.radians(20), 2 * math.pi * s)
             frames.append((render(cam, [PatternPose(geo, 3, R, t)], opts, rng=rng), t, 3))
         warm(det, frames[0][0])
-        times, errs, dists, found, wrong, ids = [], [], [], 0, 0, 0
+        tally = _Tally()
         for img, t, pid in frames:
             d = det.detect(img)
-            times.append(det.last_elapsed_ms)
+            tally.times.append(det.last_elapsed_ms)
             if d:
-                found += 1
-                errs.append(float(np.linalg.norm(np.array(d[0].position_m) - t)))
-                dists.append(float(np.linalg.norm(t)))
-                if d[0].pattern_id is not None:
-                    ids += 1
-                    wrong += d[0].pattern_id != pid
-        results.append(_stats("tracked", "ring", res, times, nf, found, 0, errs, dists, wrong, ids))
+                tally.hit(d[0].position_m, t, d[0].pattern_id, pid)
+        results.append(tally.stats("tracked", "ring", res, nf))
 
         # 2. full search (reset every frame) on bright / mid-grey noisy backgrounds, one pattern;
         #    cluttered backgrounds without patterns; ArUco on the same poses
@@ -282,9 +299,8 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
             ),
         ):
             det = RingDetector(cam, geo, max_patterns=1)
-            times, errs, dists, found, fp = [], [], [], 0, 0
-            a_res = {False: ([], [], [], 0, 0), True: ([], [], [], 0, 0)}
-            a_res = {k: {"t": [], "e": [], "d": [], "found": 0, "fp": 0} for k in (False, True)}
+            tally = _Tally()
+            a_res = {refine: _Tally() for refine in (False, True)}
             n_case = nf // 2 if case == "full-cluttered" else nf
             for k in range(n_case):
                 R, t = _random_pose(rng, cam, 0.7, 4.0)
@@ -294,14 +310,12 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
                     warm(det, img)
                 det.reset()
                 d = det.detect(img)
-                times.append(det.last_elapsed_ms)
+                tally.times.append(det.last_elapsed_ms)
                 if with_pattern:
                     if d:
-                        found += 1
-                        errs.append(float(np.linalg.norm(np.array(d[0].position_m) - t)))
-                        dists.append(float(np.linalg.norm(t)))
+                        tally.hit(d[0].position_m, t)
                 else:
-                    fp += len(d)
+                    tally.fp += len(d)
                 # ArUco at the same pose (or on the same cluttered frame)
                 aimg = (
                     aruco.render(R, t, ro.background, ro.noise_std, ro.blur_sigma, rng)
@@ -311,31 +325,17 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
                 for refine in (False, True):
                     ms, out = aruco.detect(aimg, refine)
                     ar = a_res[refine]
-                    ar["t"].append(ms)
+                    ar.times.append(ms)
                     if with_pattern:
                         if out:
-                            ar["found"] += 1
-                            ar["e"].append(float(np.linalg.norm(out[0][1] - t)))
-                            ar["d"].append(float(np.linalg.norm(t)))
+                            ar.hit(out[0][1], t)
                     else:
-                        ar["fp"] += len(out)
+                        ar.fp += len(out)
             exp = n_case if with_pattern else 0
-            results.append(_stats(case, "ring", res, times, exp, found, fp, errs, dists))
+            results.append(tally.stats(case, "ring", res, exp))
             for refine in (False, True):
-                ar = a_res[refine]
-                results.append(
-                    _stats(
-                        case,
-                        "aruco-subpix" if refine else "aruco",
-                        res,
-                        ar["t"],
-                        exp,
-                        ar["found"],
-                        ar["fp"],
-                        ar["e"],
-                        ar["d"],
-                    )
-                )
+                name = "aruco-subpix" if refine else "aruco"
+                results.append(a_res[refine].stats(case, name, res, exp))
 
         # 2b. clutter as a camera sees it: the same cluttered scenes as one stream, the detector
         #     never reset, so after each failed frame the threshold search takes the next level
@@ -347,7 +347,7 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
         srng = np.random.default_rng([seed, 3, len(results)])  # the other cases' scenes unchanged
         for case, with_pattern in (("stream-cluttered", False), ("stream-cluttered-1", True)):
             det = RingDetector(cam, geo, max_patterns=None if with_pattern else 1)
-            times, errs, dists, found, fp, thrs = [], [], [], 0, 0, set()
+            tally, thrs = _Tally(), set()
             n_case = 3 * nf // 5
             for _k in range(n_case):
                 R, t = _random_pose(srng, cam, 0.7, 4.0)
@@ -355,19 +355,17 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
                 img = render(cam, pats, ro, rng=srng)
                 thrs.add(det.search_threshold)
                 d = det.detect(img)
-                times.append(det.last_elapsed_ms)
+                tally.times.append(det.last_elapsed_ms)
                 hit = False
                 for x in d:
                     e = float(np.linalg.norm(np.array(x.position_m) - t))
                     if with_pattern and not hit and e < 0.1 * float(np.linalg.norm(t)):
                         hit = True
-                        found += 1
-                        errs.append(e)
-                        dists.append(float(np.linalg.norm(t)))
+                        tally.hit(x.position_m, t)
                     else:
-                        fp += 1
+                        tally.fp += 1
             exp = n_case if with_pattern else 0
-            results.append(_stats(case, "ring", res, times, exp, found, fp, errs, dists))
+            results.append(tally.stats(case, "ring", res, exp))
             NOTES.append(f"{res} {case}: {len(thrs)} search thresholds visited")
 
         # 3. ten patterns per frame (IDs 0..9): tracked with max_patterns=10, and "all"
@@ -378,7 +376,7 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
                 gx, gy = i % 5, i // 5
                 t0 = np.array([(gx - 2) * 0.45, (gy - 0.5) * 0.55, 2.6])
                 poses.append((t0, facing_rotation(0.3 * i, math.radians(10), i)))
-            times, found, wrong, ids, errs, dists = [], 0, 0, 0, [], []
+            tally = _Tally()
             n10 = nf // 3
             imgs = []
             for k in range(n10):
@@ -388,19 +386,12 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
             warm(det, imgs[0][0])
             for img, ts in imgs:
                 d = det.detect(img)
-                times.append(det.last_elapsed_ms)
+                tally.times.append(det.last_elapsed_ms)
                 for x in d:
                     p = np.array(x.position_m)
                     j = int(np.argmin([np.linalg.norm(p - t) for t in ts]))
-                    errs.append(float(np.linalg.norm(p - ts[j])))
-                    dists.append(float(np.linalg.norm(ts[j])))
-                    found += 1
-                    if x.pattern_id is not None:
-                        ids += 1
-                        wrong += x.pattern_id != j
-            results.append(
-                _stats(label, "ring", res, times, 10 * n10, found, 0, errs, dists, wrong, ids)
-            )
+                    tally.hit(p, ts[j], x.pattern_id, j)
+            results.append(tally.stats(label, "ring", res, 10 * n10))
 
     # 4. ID reads (640x480): five patterns per frame with random distinct IDs of all 71, each at
     #    0.8-2.5 m, tilted up to 35 deg, randomly rolled, full search for all patterns; counts
@@ -409,7 +400,7 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
     det = RingDetector(cam, geo, max_patterns=None)
     cells = ((0.2, 0.3), (0.5, 0.3), (0.8, 0.3), (0.35, 0.72), (0.65, 0.72))
     nid = 200 if quick else 1200
-    times, found, wrong, ids, errs, dists = [], 0, 0, 0, [], []
+    tally = _Tally()
     for _ in range(nid):
         pids = rng.choice(71, size=len(cells), replace=False)
         pats = []
@@ -424,31 +415,12 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
             pats.append(PatternPose(geo, int(pid), R, t))
         img = render(cam, pats, opts, rng=rng)
         d = det.detect(img)
-        times.append(det.last_elapsed_ms)
+        tally.times.append(det.last_elapsed_ms)
         for x in d:
             p = np.array(x.position_m)
             j = int(np.argmin([np.linalg.norm(p - q.t) for q in pats]))
-            errs.append(float(np.linalg.norm(p - pats[j].t)))
-            dists.append(float(np.linalg.norm(pats[j].t)))
-            found += 1
-            if x.pattern_id is not None:
-                ids += 1
-                wrong += x.pattern_id != pats[j].pattern_id
-    results.append(
-        _stats(
-            "ids-5-patterns-0.8-2.5m",
-            "ring",
-            "640x480",
-            times,
-            len(cells) * nid,
-            found,
-            0,
-            errs,
-            dists,
-            wrong,
-            ids,
-        )
-    )
+            tally.hit(p, pats[j].t, x.pattern_id, pats[j].pattern_id)
+    results.append(tally.stats("ids-5-patterns-0.8-2.5m", "ring", "640x480", len(cells) * nid))
 
     # 5. accuracy over random poses through the lens (640x480): plain rings and with IDs,
     #    <= 3 m and 3-5.5 m, off-axis, tilted up to 35 degrees
@@ -459,35 +431,17 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
         # the issue's bands; the sensor model's 99 % detection range
         # (SensorModel.reliable_range_m) ends at 5.5 m for this camera and pattern
         for lo, hi in ((0.5, 3.0), (3.0, 5.5)):
-            times, errs, dists, found, wrong, ids = [], [], [], 0, 0, 0
+            tally = _Tally()
             for _ in range(na):
                 R, t = _random_pose(rng, cam, lo, hi)
                 pid = int(rng.integers(0, 71)) if pid_mode == "id" else None
                 img = render(cam, [PatternPose(geo, pid, R, t)], opts, rng=rng)
                 d = det.detect(img)
-                times.append(det.last_elapsed_ms)
+                tally.times.append(det.last_elapsed_ms)
                 if d:
-                    found += 1
-                    errs.append(float(np.linalg.norm(np.array(d[0].position_m) - t)))
-                    dists.append(float(np.linalg.norm(t)))
-                    if d[0].pattern_id is not None:
-                        ids += 1
-                        wrong += d[0].pattern_id != pid
-            results.append(
-                _stats(
-                    f"accuracy-{pid_mode}-{lo:g}-{hi:g}m",
-                    "ring",
-                    "640x480",
-                    times,
-                    na,
-                    found,
-                    0,
-                    errs,
-                    dists,
-                    wrong,
-                    ids,
-                )
-            )
+                    tally.hit(d[0].position_m, t, d[0].pattern_id, pid)
+            name = f"accuracy-{pid_mode}-{lo:g}-{hi:g}m"
+            results.append(tally.stats(name, "ring", "640x480", na))
     return results
 
 
