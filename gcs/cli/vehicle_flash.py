@@ -16,8 +16,10 @@ wrong board or bad arguments.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Callable
 from enum import StrEnum
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -137,6 +139,25 @@ def _failed(message: str, *, in_bootloader: bool, json_out: bool) -> None:
     raise typer.Exit(EXIT_FAILURE)
 
 
+def _write(flash: Callable[[_ProgressSink], Any], failed: type[Exception], json_out: bool) -> Any:
+    """Run the erase/program/verify call ``flash`` under a progress bar; a failure, an error of
+    the link or Ctrl-C ends the command with one line (and says the board is left in its
+    bootloader when it is)."""
+    try:
+        with _progress_bar() as progress:
+            return flash(_ProgressSink(progress))
+    except KeyboardInterrupt:
+        _interrupted(json_out)
+    except failed as e:
+        _failed(str(e), in_bootloader=getattr(e, "in_bootloader", True), json_out=json_out)
+    except GcsError as e:
+        _failed(
+            f"{e}; the board stays in its bootloader — run the same command again to recover it",
+            in_bootloader=True,
+            json_out=json_out,
+        )
+
+
 def _interrupted(json_out: bool) -> None:
     msg = (
         "interrupted during the upload; the board stays in its bootloader — "
@@ -193,21 +214,11 @@ def _flash_mk(t, port, fw, board, yes, retries, timeout, connect_timeout, json_o
         bl.exit()
         err_console.print("aborted: nothing was written", highlight=False)
         raise typer.Exit(EXIT_FAILURE)
-    try:
-        with _progress_bar() as progress:
-            result = mk.flash_mk(
-                bl, fw, board=want, retries=retries, progress=_ProgressSink(progress)
-            )
-    except KeyboardInterrupt:
-        _interrupted(json_out)
-    except mk.FlashFailed as e:
-        _failed(str(e), in_bootloader=e.in_bootloader, json_out=json_out)
-    except GcsError as e:
-        _failed(
-            f"{e}; the board stays in its bootloader — run the same command again to recover it",
-            in_bootloader=True,
-            json_out=json_out,
-        )
+    result = _write(
+        lambda sink: mk.flash_mk(bl, fw, board=want, retries=retries, progress=sink),
+        mk.FlashFailed,
+        json_out,
+    )
     v = mk.query_version(t, info.board, timeout_s=min(3.0, 3 * timeout))
     version = v.firmware if v is not None else "unknown (no version reply)"
     _verified(result, port, version, json_out, {"processor": info.processor})
@@ -232,19 +243,11 @@ def _flash_px4(t, port, fw, yes, retries, timeout, connect_timeout, json_out, px
         _try(bl.reboot)
         err_console.print("aborted: nothing was written", highlight=False)
         raise typer.Exit(EXIT_FAILURE)
-    try:
-        with _progress_bar() as progress:
-            result = px4.flash_px4(bl, fw, retries=retries, progress=_ProgressSink(progress))
-    except KeyboardInterrupt:
-        _interrupted(json_out)
-    except px4.FlashFailed as e:
-        _failed(str(e), in_bootloader=e.in_bootloader, json_out=json_out)
-    except GcsError as e:
-        _failed(
-            f"{e}; the board stays in its bootloader — run the same command again to recover it",
-            in_bootloader=True,
-            json_out=json_out,
-        )
+    result = _write(
+        lambda sink: px4.flash_px4(bl, fw, retries=retries, progress=sink),
+        px4.FlashFailed,
+        json_out,
+    )
     v = px4.wait_autopilot_version(t, timeout_s=min(3.0, 3 * timeout))
     version = _fmt_version(v) if v is not None else "unknown (no MAVLink AUTOPILOT_VERSION)"
     _verified(result, port, version, json_out, {"crc": f"{result.crc:#010x}"})
