@@ -58,6 +58,12 @@ of the last ``history_s`` seconds with a state snapshot after each one; a sample
 newest processed event rolls the filter back to the snapshot before it and re-propagates through
 the later events in time order (a short state history with re-propagation).  Samples older
 than the history are dropped and counted (``stats['too_late']``).
+
+*Implementation*: prediction and update are numba kernels (``cache=True``) with the formulas
+and product order of the numpy code they replaced (tests/unit/test_estimator_kernels.py: equal
+to ~1e-12, a whole run with replays to 1e-9); the state arrays are copy-on-write, so each
+history snapshot keeps references instead of copies.  This cut the estimator's CPU ~3x (it was
+~40 % of the onboard main thread, docs/BENCHMARKS.md "## Onboard").
 """
 
 from __future__ import annotations
@@ -68,12 +74,159 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from gcs.geometry import rotation_zyx
-from gcs.onboard.frames import R_odom_body
 from gcs.types import Detection
 
 G = 9.80665
+_I9 = np.eye(9)
+_H_ALT = np.zeros((1, 9))
+_H_ALT[0, 2] = 1.0
+_H_VIS = np.zeros((3, 9))
+_H_VIS[0, 6] = _H_VIS[1, 7] = _H_VIS[2, 8] = 1.0
+
+
+# ------------------------------------------------------------------------------ kernels
+# The filter's algebra as numba kernels (issue 6: ~40 % of the onboard main thread was the 9x9
+# numpy algebra, a few µs of interpreter and ufunc overhead per small product).  Same formulas,
+# same order of the products as the numpy code they replace (transcribed in
+# tests/unit/test_estimator.py and compared there to ~1e-12); no fastmath.  They return new
+# arrays and never write into their inputs: the filter state is copy-on-write, so a history
+# snapshot can keep a reference instead of a copy.
+
+
+@njit(cache=True)
+def _matmul(A, B):  # pragma: no cover - numba
+    n, m, k = A.shape[0], A.shape[1], B.shape[1]
+    C = np.zeros((n, k))
+    for i in range(n):
+        for j in range(k):
+            acc = 0.0
+            for q in range(m):
+                acc += A[i, q] * B[q, j]
+            C[i, j] = acc
+    return C
+
+
+@njit(cache=True)
+def _predict_kernel(x, P, dt, ax, ay, az, c, qa_h, qa_z, qt):  # pragma: no cover - numba
+    """(x, P) propagated by dt [s]: the mean of v' = a - c v (+ p' = v, r' = -v) integrated
+    exactly, P' = F P F^T + Q with Q of the continuous white-acceleration model."""
+    a = np.array([ax, ay, az])
+    fv = math.exp(-c * dt)
+    gv = (1.0 - fv) / c if c > 0 else dt
+    xn = x.copy()
+    for k in range(3):
+        v0 = x[3 + k]
+        if c > 0:
+            vt = a[k] / c
+            v1 = vt + (v0 - vt) * fv
+            dp = vt * dt + (v0 - vt) * gv
+        else:
+            v1 = v0 + a[k] * dt
+            dp = v0 * dt + 0.5 * a[k] * dt * dt
+        xn[k] = x[k] + dp
+        xn[3 + k] = v1
+        xn[6 + k] = x[6 + k] - dp
+    F = np.eye(9)
+    for k in range(3):
+        F[k, 3 + k] = gv
+        F[3 + k, 3 + k] = fv
+        F[6 + k, 3 + k] = -gv
+    q3, q2 = dt**3 / 3.0, dt**2 / 2.0
+    Q = np.zeros((9, 9))
+    for k in range(3):
+        qa = qa_z if k == 2 else qa_h
+        ip, iv, ir = k, 3 + k, 6 + k
+        Q[ip, ip] = qa * q3
+        Q[ip, iv] = qa * q2
+        Q[iv, ip] = qa * q2
+        Q[iv, iv] = qa * dt
+        Q[ir, ir] = qa * q3 + qt * dt
+        Q[ir, iv] = -qa * q2
+        Q[iv, ir] = -qa * q2
+        Q[ir, ip] = -qa * q3
+        Q[ip, ir] = -qa * q3
+    Pn = _matmul(_matmul(F, P), F.T) + Q
+    return xn, Pn
+
+
+@njit(cache=True)
+def _inverse(S):  # pragma: no cover - numba
+    """Inverse of a 1x1, 2x2 or 3x3 matrix (adjugate / determinant); ok False if singular."""
+    m = S.shape[0]
+    Si = np.zeros((m, m))
+    if m == 1:
+        if S[0, 0] == 0.0:
+            return Si, False
+        Si[0, 0] = 1.0 / S[0, 0]
+        return Si, True
+    if m == 2:
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        if det == 0.0:
+            return Si, False
+        Si[0, 0] = S[1, 1] / det
+        Si[0, 1] = -S[0, 1] / det
+        Si[1, 0] = -S[1, 0] / det
+        Si[1, 1] = S[0, 0] / det
+        return Si, True
+    a, b, c = S[0, 0], S[0, 1], S[0, 2]
+    d, e, f = S[1, 0], S[1, 1], S[1, 2]
+    g, h, i = S[2, 0], S[2, 1], S[2, 2]
+    A, B, C = e * i - f * h, -(d * i - f * g), d * h - e * g
+    det = a * A + b * B + c * C
+    if det == 0.0:
+        return Si, False
+    Si[0, 0] = A / det
+    Si[1, 0] = B / det
+    Si[2, 0] = C / det
+    Si[0, 1] = -(b * i - c * h) / det
+    Si[1, 1] = (a * i - c * g) / det
+    Si[2, 1] = -(a * h - b * g) / det
+    Si[0, 2] = (b * f - c * e) / det
+    Si[1, 2] = -(a * f - c * d) / det
+    Si[2, 2] = (a * e - b * d) / det
+    return Si, True
+
+
+@njit(cache=True)
+def _update_kernel(x, P, z, H, R, gate, lo, hi):  # pragma: no cover - numba
+    """Kalman update with z = H x + noise(R) (m <= 3): innovation gated by its Mahalanobis
+    distance (``gate`` < 0: no gate), gain rows outside ``lo:hi`` zeroed (a "consider"
+    update), covariance in Joseph form.  Returns (used, x, P)."""
+    m = z.shape[0]
+    nu = z - _matmul(H, x.reshape(9, 1)).reshape(m)
+    S = _matmul(_matmul(H, P), H.T) + R
+    Si, ok = _inverse(S)
+    if not ok:
+        return False, x, P
+    if gate >= 0:
+        d2 = _matmul(_matmul(nu.reshape(1, m), Si), nu.reshape(m, 1))[0, 0]
+        if d2 > gate:
+            return False, x, P
+    K = _matmul(_matmul(P, H.T), Si)
+    for r in range(9):
+        if r < lo or r >= hi:
+            for j in range(m):
+                K[r, j] = 0.0
+    xn = x + _matmul(K, nu.reshape(m, 1)).reshape(9)
+    IKH = np.eye(9) - _matmul(K, H)
+    Pn = _matmul(_matmul(IKH, P), IKH.T) + _matmul(_matmul(K, R), K.T)
+    return True, xn, Pn
+
+
+def _warm_kernels() -> None:
+    """Compile (or load from the numba cache) before the first sample, not in flight."""
+    x, P = np.zeros(9), np.eye(9)
+    _predict_kernel(x, P, 0.01, 0.0, 0.0, 0.0, 0.35, 0.5, 4.0, 1e-4)
+    for m in (1, 2, 3):
+        H = np.zeros((m, 9))
+        H[:, :m] = np.eye(m)
+        _update_kernel(x, P, np.zeros(m), H, np.eye(m), 10.0, 0, 9)
+
+
+_warmed = False
 
 
 @dataclass(frozen=True)
@@ -174,6 +327,10 @@ class RelativeEstimator:
         target_id: int | None = None,
         target_moving: bool = False,
     ) -> None:
+        global _warmed
+        if not _warmed:
+            _warm_kernels()
+            _warmed = True
         self.p = params or EstimatorParams()
         self.R_bc = np.asarray(R_body_cam, dtype=float)
         self.t_c = np.asarray(cam_pos_m, dtype=float)
@@ -190,6 +347,8 @@ class RelativeEstimator:
         self.alt_valid = False
         self.alt_rejects = 0
         self.thrust_ratio: float | None = None
+        self._rot_att: tuple[float, float, float] | None = None
+        self._rot = np.eye(3)
         self._hist: deque[tuple[_Event, _Snap]] = deque()
         self._seq = 0
         self._consec: dict[int | None, int] = {}
@@ -274,16 +433,17 @@ class RelativeEstimator:
 
     def estimate(self, t: float) -> Estimate:
         """The state predicted to ``t`` [s] (does not change the filter)."""
-        x, P = self.x.copy(), self.P.copy()
+        x, P = self.x, self.P
         if t > self.t:
             x, P = self._predict(x, P, t - self.t, self.att)
+        x, P = x.copy(), P[6:9, 6:9].copy()  # the caller's arrays never alias the state
         since = t - self.t_vis
         return Estimate(
             time_s=t,
             pos_m=x[0:3],
             vel_m_s=x[3:6],
             rel_m=x[6:9],
-            rel_cov=P[6:9, 6:9],
+            rel_cov=P,
             rel_valid=self.rel_init and since <= self.p.detection_hold_s,
             since_detection_s=since,
             alt_valid=self.alt_valid,
@@ -292,7 +452,9 @@ class RelativeEstimator:
 
     def reset_position(self, pos_m: np.ndarray | None = None) -> None:
         """Move the odometry origin (p := pos, default 0)."""
-        self.x[0:3] = 0.0 if pos_m is None else np.asarray(pos_m, dtype=float)
+        x = self.x.copy()  # copy-on-write: history snapshots share the state arrays
+        x[0:3] = 0.0 if pos_m is None else np.asarray(pos_m, dtype=float)
+        self.x = x
 
     # ----------------------------------------------------------------------------- internals
 
@@ -322,10 +484,10 @@ class RelativeEstimator:
             self._record(e)
 
     def _record(self, ev: _Event) -> None:
-        snap = _Snap(
+        snap = _Snap(  # x and P by reference: the state arrays are never written in place
             self.t,
-            self.x.copy(),
-            self.P.copy(),
+            self.x,
+            self.P,
             self.att,
             self.rel_init,
             self.t_vis,
@@ -340,7 +502,7 @@ class RelativeEstimator:
             self._hist.popleft()
 
     def _restore(self, s: _Snap) -> None:
-        self.t, self.x, self.P, self.att = s.t, s.x.copy(), s.P.copy(), s.att
+        self.t, self.x, self.P, self.att = s.t, s.x, s.P, s.att
         self.rel_init, self.t_vis, self.rejects, self.alt_valid = (
             s.rel_init,
             s.t_vis,
@@ -350,9 +512,9 @@ class RelativeEstimator:
         self.alt_rejects = s.alt_rejects
         self.thrust_ratio = s.thrust_ratio
 
-    def _accel_input(self, att: tuple[float, float, float]) -> np.ndarray:
+    def _accel_input(self, att: tuple[float, float, float]) -> tuple[float, float, float]:
         if not self.p.use_attitude_input:
-            return np.zeros(3)
+            return 0.0, 0.0, 0.0
         roll, pitch, yaw = att
         ax = -G * math.tan(pitch)
         ay = G * math.tan(roll) / max(math.cos(pitch), 0.2)
@@ -360,48 +522,26 @@ class RelativeEstimator:
         az = 0.0
         if self.thrust_ratio is not None:  # eq. (8) z row: g - (U/m) cos θ cos ψ
             az = G - G * self.thrust_ratio * math.cos(roll) * math.cos(pitch)
-        return np.array([c * ax - s * ay, s * ax + c * ay, az])
+        return c * ax - s * ay, s * ax + c * ay, az
 
     def _predict(self, x: np.ndarray, P: np.ndarray, dt: float, att) -> tuple:
-        """Propagate (x, P) by dt [s] with the model of the module docstring."""
+        """Propagate (x, P) by dt [s] with the model of the module docstring (new arrays)."""
         if dt <= 0:
             return x, P
-        c = self.p.drag_per_s
-        fv = math.exp(-c * dt)
-        # exact integration of v' = a - c v over dt for the mean; p, r follow
-        gv = (1.0 - fv) / c if c > 0 else dt  # ∫ e^{-c s} ds
-        a = self._accel_input(att)
-        v0 = x[3:6]
-        v_term = a / c if c > 0 else None
-        if c > 0:
-            v1 = v_term + (v0 - v_term) * fv
-            dp = v_term * dt + (v0 - v_term) * gv
-        else:
-            v1 = v0 + a * dt
-            dp = v0 * dt + 0.5 * a * dt * dt
-        xn = x.copy()
-        xn[0:3] = x[0:3] + dp
-        xn[3:6] = v1
-        xn[6:9] = x[6:9] - dp
-        F = np.eye(9)
-        for k in range(3):
-            F[k, 3 + k] = gv
-            F[3 + k, 3 + k] = fv
-            F[6 + k, 3 + k] = -gv
-        qt = self.p.target_noise_moving if self.target_moving else self.p.target_noise_static
-        q3, q2 = dt**3 / 3.0, dt**2 / 2.0
-        Q = np.zeros((9, 9))
-        for k in range(3):
-            qa = self.p.accel_noise_z if k == 2 else self.p.accel_noise
-            ip, iv, ir = k, 3 + k, 6 + k
-            Q[ip, ip] = qa * q3
-            Q[ip, iv] = Q[iv, ip] = qa * q2
-            Q[iv, iv] = qa * dt
-            Q[ir, ir] = qa * q3 + qt * dt
-            Q[ir, iv] = Q[iv, ir] = -qa * q2
-            Q[ir, ip] = Q[ip, ir] = -qa * q3
-        Pn = F @ P @ F.T + Q
-        return xn, Pn
+        ax, ay, az = self._accel_input(att)
+        p = self.p
+        qt = p.target_noise_moving if self.target_moving else p.target_noise_static
+        return _predict_kernel(
+            x, P, float(dt), ax, ay, az, float(p.drag_per_s), float(p.accel_noise),
+            float(p.accel_noise_z), float(qt),
+        )  # fmt: skip
+
+    def _R(self, att: tuple[float, float, float]) -> np.ndarray:
+        """``rotation_zyx(*att)`` (body -> O), cached for the current attitude sample."""
+        if att is not self._rot_att:
+            self._rot = rotation_zyx(*att)
+            self._rot_att = att
+        return self._rot
 
     def _advance(self, t: float) -> None:
         if t > self.t:
@@ -409,7 +549,7 @@ class RelativeEstimator:
             self.t = t
 
     def _vision_r(self, d: Detection, att) -> np.ndarray:
-        R = R_odom_body(*att)
+        R = self._R(att)
         return R @ (self.R_bc @ np.asarray(d.position_m, dtype=float) + self.t_c)
 
     def _update(
@@ -420,23 +560,12 @@ class RelativeEstimator:
         gate: float | None,
         only: slice | None = None,
     ) -> bool:
-        nu = z - H @ self.x
-        S = H @ self.P @ H.T + R
-        try:
-            Si = np.linalg.inv(S)
-        except np.linalg.LinAlgError:
-            return False
-        if gate is not None and float(nu @ Si @ nu) > gate:
-            return False
-        K = self.P @ H.T @ Si
-        if only is not None:  # update only these states (Joseph form keeps P consistent)
-            mask = np.zeros(9, dtype=bool)
-            mask[only] = True
-            K[~mask] = 0.0
-        self.x = self.x + K @ nu
-        IKH = np.eye(9) - K @ H
-        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
-        return True
+        lo, hi = (0, 9) if only is None else (only.start, only.stop)
+        ok, self.x, self.P = _update_kernel(
+            self.x, self.P, np.asarray(z, dtype=float), H, R,
+            -1.0 if gate is None else float(gate), lo, hi,
+        )  # fmt: skip
+        return bool(ok)
 
     def _apply(self, ev: _Event) -> None:
         self._advance(ev.t)
@@ -448,7 +577,7 @@ class RelativeEstimator:
         elif ev.kind == "flow":
             vx, vy = ev.data
             # body-frame ground velocity (the sensor tilts with the body): z = (R^T v)[:2]
-            Rt = rotation_zyx(*self.att).T
+            Rt = self._R(self.att).T
             h = max(-self.x[2], 0.0) if self.alt_valid else 1.0
             std = p.flow_std_m_s * (1.0 + h / 2.0)
             H = np.zeros((2, 9))
@@ -459,13 +588,12 @@ class RelativeEstimator:
             h, slant = ev.data
             if slant:
                 h = h * math.cos(self.att[0]) * math.cos(self.att[1])
-            H = np.zeros((1, 9))
-            H[0, 2] = 1.0
             R = np.array([[p.sonar_std_m**2]])
             if not self.alt_valid or self.alt_rejects >= p.alt_reinit_after_rejects:
                 if self.alt_valid:
                     self.stats["alt_reinit"] += 1
                 self.alt_rejects = 0
+                self.x, self.P = self.x.copy(), self.P.copy()  # copy-on-write (history)
                 self.x[2] = -h
                 self.P[2, :] = 0.0
                 self.P[:, 2] = 0.0
@@ -473,7 +601,7 @@ class RelativeEstimator:
                 self.alt_valid = True
                 self.stats["alt_used"] += 1
                 return
-            ok = self._update(np.array([-h]), H, R, 10.8)
+            ok = self._update(np.array([-h]), _H_ALT, R, 10.8)
             self.alt_rejects = 0 if ok else self.alt_rejects + 1
             self.stats["alt_used" if ok else "alt_rejected"] += 1
         elif ev.kind == "vis":
@@ -482,8 +610,9 @@ class RelativeEstimator:
 
     def _vision(self, t: float, d: Detection) -> None:
         p = self.p
-        M = R_odom_body(*self.att) @ self.R_bc
-        z = M @ np.asarray(d.position_m, dtype=float) + R_odom_body(*self.att) @ self.t_c
+        Rob = self._R(self.att)
+        M = Rob @ self.R_bc
+        z = M @ np.asarray(d.position_m, dtype=float) + Rob @ self.t_c
         dist = max(d.distance_m, 0.1)
         # lateral: detector noise plus the IMU attitude noise used for the de-rotation
         s_lat = max(math.hypot(p.lateral_frac, p.attitude_std_rad) * dist, p.min_vision_std_m)
@@ -494,6 +623,7 @@ class RelativeEstimator:
         if not self.rel_init or stale or self.rejects >= p.reinit_after_rejects:
             if self.rel_init:
                 self.stats["reinit"] += 1
+            self.x, self.P = self.x.copy(), self.P.copy()  # copy-on-write (history)
             self.x[6:9] = z
             self.P[6:9, :] = 0.0
             self.P[:, 6:9] = 0.0
@@ -503,9 +633,7 @@ class RelativeEstimator:
             self.rejects = 0
             self.stats["vision_used"] += 1
             return
-        H = np.zeros((3, 9))
-        H[0, 6] = H[1, 7] = H[2, 8] = 1.0
-        if self._update(z, H, R, p.gate_chi2, only=slice(6, 9)):
+        if self._update(z, _H_VIS, R, p.gate_chi2, only=slice(6, 9)):
             self.t_vis = t
             self.rejects = 0
             self.stats["vision_used"] += 1
