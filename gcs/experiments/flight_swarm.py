@@ -23,9 +23,11 @@ from gcs.experiments.flights import (
     FieldTap,
     OdometryTap,
     flight_metrics,
+    interval_mask,
     launch_stack,
     set_position_target,
     truth_on_grid,
+    visibility_figures,
     wait_sim,
     wrap_pi,
     write_csv,
@@ -57,6 +59,20 @@ class SwarmFlightOptions:
     # FSS: correct the odometry drift from the neighbours' patterns seen by the cameras
     # (VisionTap + SwarmPilot.anchor, docs/PLANNERS.md "Visual anchor"); False = odometry only
     visual_anchor: bool = True
+    # FSS neighbours in camera view (docs/PLANNERS.md "Flights in the simulator"):
+    # "view" = yaw set-points from constraints.view_yaws along each move (turn first, one yaw per
+    # move where one keeps the neighbours in view); "centroid" = the old rule (face the
+    # neighbours' centroid in the target configuration, hold it during the move)
+    yaw_mode: str = "view"
+    view_margin_deg: float = 10.0  # a yaw keeping every neighbour this far inside the FOV is
+    #                                 good enough: among those the smallest turn
+    yaw_rate_share: float = 0.6  # a tracked yaw profile turns at most at this share of 45 deg/s
+    turn_min_s: float = 0.05  # turns shorter than this happen during the move [s]
+    turn_settle_s: float = 0.3  # wait after a turn before moving [s]
+    # the planner's feasibility check sees the cameras narrowed by this per side [deg] (relative
+    # position and yaw errors of the flight; the planner adds 1 deg in its projection); None:
+    # the planner gets no cameras (the FOV not checked, the flights before 2026-12-12 15:40)
+    plan_fov_margin_deg: float | None = 3.0
 
 
 def truth_now(run: Any, sysids: list[int]) -> np.ndarray:
@@ -187,6 +203,11 @@ class SwarmPilot:
         self.stops = 0
         self.returns = 0
         self.yaw: np.ndarray | None = None  # the last yaw set-points sent [rad] (None: none)
+        self.yaw0 = np.zeros(len(sysids))  # the launch yaws [rad] (before any set-point)
+        # cameras for the yaw set-points that keep the neighbours in view (view_profile);
+        # None: face the neighbours' centroid in the target configuration
+        self.view_sensors: Any = None
+        self.views: list[Any] = []  # every move's ViewYaws (diagnosis)
         # FSS visual anchor (docs/PLANNERS.md): corrections of each vehicle's odometry from
         # the relative positions its neighbours' cameras measure; off (zero) without ``vision``
         self.offset = np.zeros((len(sysids), 3))
@@ -254,15 +275,36 @@ class SwarmPilot:
     def _tick(self, t_next: float) -> float:
         return wait_sim(self.run, t_next)
 
+    def view_profile(self, start: np.ndarray, targets: np.ndarray,
+                     samples: int = 11) -> tuple[np.ndarray, float]:  # fmt: skip
+        """Yaw set-points (S, n) [rad] along the straight synchronised move start -> targets
+        (S path samples, s = 0 … 1) that keep the neighbours in the cameras' view
+        (:func:`gcs.planners.constraints.view_yaws` with ``view_sensors``, from the last yaw
+        set-points) and the shortest move duration [s] at which the vehicles can follow them
+        (peak yaw rate of the min-jerk profile, 1.875 x rate / T, at most ``yaw_rate_share`` of
+        the onboard slew limit)."""
+        from gcs.planners import constraints as C
+
+        yaw_now = self.yaw if self.yaw is not None else self.yaw0
+        s = np.linspace(0.0, 1.0, samples)[:, None, None]
+        vy = C.view_yaws(start[None] + s * (targets - start)[None], yaw_now, self.view_sensors,
+                         cap_rad=math.radians(self.opt.view_margin_deg))  # fmt: skip
+        self.views.append(vy)
+        rate = C.profile_rate(vy.profile) if vy.tracked.any() else 0.0
+        return vy.profile, 1.875 * rate / (self.opt.yaw_rate_share * YAW_SLEW_RAD_S)
+
     def move(self, targets: np.ndarray, limits: Any, horizon_s: float = 0.6,
              check: bool = True, face: bool = False) -> tuple[np.ndarray, bool, bool]:  # fmt: skip
         """Fly to targets (n, 3) world NED -> (reported end positions, stopped, returned).
-        ``face``: each vehicle first turns, hovering where it is, to face its neighbours'
-        centroid in the *target* configuration (gcs.planners.fss.face_neighbours_yaw; waits
-        the turn at the onboard slew rate ``YAW_SLEW_RAD_S``), then moves with that yaw.
-        (Continuous facing while moving collided in the one 10-iteration flight tried.)
-        Without ``face`` no yaw is sent.  Before the move and every 0.5 s during it the visual
-        anchor runs (if ``vision``)."""
+        ``face``: each vehicle first turns, hovering where it is, to the yaw of
+        :meth:`view_profile` at the start (the turn the short way, kept in view by
+        ``view_yaws``; waits the turn at the onboard slew rate ``YAW_SLEW_RAD_S``), then moves
+        with the profile's yaw at the same path point as its position set-point — one yaw for
+        the whole move unless no single yaw keeps its neighbours in view (the move then lasts
+        long enough for the turns).  Without ``view_sensors`` (no cameras given) the old rule:
+        face the neighbours' centroid in the *target* configuration
+        (gcs.planners.fss.face_neighbours_yaw) and hold it.  Without ``face`` no yaw is sent.
+        Before the move and every 0.5 s during it the visual anchor runs (if ``vision``)."""
         from gcs.planners import constraints as C
 
         self.anchor()
@@ -271,18 +313,25 @@ class SwarmPilot:
         dist = np.linalg.norm(targets - start, axis=1).max()
         T = max(dist / self.opt.move_v_m_s, 0.5)
         t0 = self.run.sim_time() or 0.0
+        t_turn = t0
         dt = 0.1
         stopped = False
         k = 0
         hold: np.ndarray | None = None
         od = C.off_diagonal(n)
         yaw_cmd = None
+        profile = None
         if face:
-            yaw_cmd = self._face(targets)
-            prev = self.yaw if self.yaw is not None else yaw_cmd
-            turn_s = float(np.abs(yaw_cmd - prev).max()) / YAW_SLEW_RAD_S
-            if turn_s > 0.25:  # below ~11 deg the turn happens during the move
-                while (now := self._tick(t0 + k * dt)) < t0 + turn_s + 0.1:
+            prev = self.yaw if self.yaw is not None else self.yaw0
+            if self.view_sensors is not None:
+                profile, T_yaw = self.view_profile(start, targets)
+                T = max(T, T_yaw)
+                yaw_cmd = profile[0]
+            else:
+                yaw_cmd = self._face(targets)
+            turn_s = float(np.abs(wrap_pi(yaw_cmd - prev)).max()) / YAW_SLEW_RAD_S
+            if turn_s > self.opt.turn_min_s:  # smaller turns happen during the move
+                while (now := self._tick(t0 + k * dt)) < t0 + turn_s + self.opt.turn_settle_s:
                     k += 1
                     self.send(start, yaw_cmd)
                 t0, k = now, 0
@@ -309,8 +358,12 @@ class SwarmPilot:
             elif self.preview:  # the path point lag seconds ahead: never beyond the target
                 tl = np.minimum((now - t0 + self.lag) / T, 1.0)[:, None]
                 sl = 10 * tl**3 - 15 * tl**4 + 6 * tl**5
+                if profile is not None:
+                    yaw_cmd = _profile_at(profile, sl[:, 0])
                 self.send(start + sl * (targets - start), yaw_cmd)
             else:
+                if profile is not None:
+                    yaw_cmd = _profile_at(profile, np.full(n, s))
                 self.send(ref + self.lag[:, None] * vref, yaw_cmd)
             self.log.append([now, *rp.reshape(-1), *ref.reshape(-1)])
             goal = hold if hold is not None else targets
@@ -319,7 +372,7 @@ class SwarmPilot:
             if now - t0 > T + self.opt.move_extra_s:
                 break
         end = self.reported()
-        self.moves.append([t0, now, int(check), int(stopped), 0])
+        self.moves.append([t0, now, int(check), int(stopped), 0, t_turn])
         returned = False
         if check and n > 1:
             rep = C.check(end, np.zeros(n), limits, None)
@@ -329,6 +382,23 @@ class SwarmPilot:
                 self.moves[-1][4] = 1
                 end, _, _ = self.move(start, limits, horizon_s, check=False, face=face)
         return end, stopped, returned
+
+
+def _narrowed(sensors: Any, margin_rad: float) -> Any:
+    """The sensors with every camera's field of view narrowed by ``margin_rad`` per side."""
+    from gcs.planners import constraints as C
+
+    return C.SwarmSensors(tuple(
+        tuple(C.Camera(c.R_body_cam, max(c.fov_h_rad - 2 * margin_rad, 1e-3),
+                       max(c.fov_v_rad - 2 * margin_rad, 1e-3)) for c in cams)
+        for cams in sensors.cameras))  # fmt: skip
+
+
+def _profile_at(profile: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Yaws (n,) of a yaw profile (S, n) sampled at path parameters 0 … 1, at each vehicle's
+    path parameter s (n,) (linear interpolation)."""
+    grid = np.linspace(0.0, 1.0, len(profile))
+    return np.array([np.interp(s[i], grid, profile[:, i]) for i in range(profile.shape[1])])
 
 
 def _swarm_launch(cfg: Any, opt: SwarmFlightOptions,
@@ -439,6 +509,14 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
     n = len(cfg.vehicles)
     sensors = runner.sensors_of(cfg, prm.localization, n)
     mav = runner.mav_of(cfg, prm.motion.v_max_m_s, prm.motion.a_max_m_s2)
+    if opt.yaw_mode not in ("view", "centroid"):
+        raise UsageError(f"yaw mode {opt.yaw_mode!r}: must be 'view' or 'centroid'")
+    # the planner's feasibility check (soft limits incl. the links through the cameras, the
+    # projection's FOV constraint) with the cameras narrowed for the flight's errors
+    plan_sensors = (
+        None if opt.plan_fov_margin_deg is None
+        else _narrowed(sensors, math.radians(opt.plan_fov_margin_deg))
+    )  # fmt: skip
     # the fish face their neighbours (face_neighbours), so their patterns face forward: each
     # camera then sees the neighbours' patterns from their front (the visual anchor)
     vls, p0 = _swarm_launch(cfg, opt, "forward" if face else None)
@@ -471,10 +549,14 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
             VisionTap(gs, sysids, pat_ids, pat_off, odo, launch_pts) if opt.visual_anchor else None
         )
         pilot = SwarmPilot(run, gs, odo, sysids, launch_pts, lag, opt, opt.speed)
+        pilot.yaw0 = yaw.copy()
+        if opt.yaw_mode == "view":
+            pilot.view_sensors = sensors
         t_start = wait_sim(run, (run.sim_time() or 0.0) + opt.settle_s, 60.0 / max(opt.speed, 0.1))
         start, _, _ = pilot.move(p0, limits, check=False, face=face)  # onto the exact start
         pilot.vision = vis  # anchored from the first FSS move on
         pilot.preview = True
+        t_iter0 = run.sim_time() or 0.0  # the FSS iterations (the mission) start here
 
         def mover(st: Any, tgt: np.ndarray, ytgt: np.ndarray) -> Any:
             before = pilot.log.__len__()
@@ -505,9 +587,10 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
         def true_cost(_p: np.ndarray) -> np.ndarray:
             return fieldf.true_value(truth_now(run, sysids))
 
-        res = fss.tangible_fss(fieldf, start, limits, tp, mav, sensors=None,
-                               rng=rng, yaw0=yaw, mover=mover, measure=measure,
-                               true_cost=true_cost)  # fmt: skip
+        res = fss.tangible_fss(fieldf, start, limits, tp, mav, sensors=plan_sensors,
+                               rng=rng, yaw0=pilot.yaw if pilot.yaw is not None else yaw,
+                               mover=mover, measure=measure, true_cost=true_cost)  # fmt: skip
+        t_iter1 = run.sim_time() or 0.0
         t_end = wait_sim(run, (run.sim_time() or 0.0) + opt.hold_end_s)
         field_samples = dict(tap.count) if tap is not None else {}
         if tap is not None:
@@ -519,8 +602,10 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
     basic = fss.basic_fss_on_field(fieldf, start, runner.basic_params(replace(tp)),
                                    np.random.default_rng(cfg.seed))  # fmt: skip
     truth = read_truth(run.truth_path)
-    _, P, Y = truth_on_grid(truth, sysids, t_start, t_end)
+    tg, P, Y = truth_on_grid(truth, sysids, t_start, t_end)
     met = flight_metrics(P, Y, limits, sensors, [], 2 * mav.radius_m)
+    vis_fig = _fss_visibility(tg, P, Y, limits, sensors, t_iter0, t_iter1, pilot.moves,
+                              [max(r[-n:]) for r in meas_log])  # fmt: skip
     files = fss.write_comparison(str(run_dir), _FlownFss(res.min_per_iteration,
                                  res.best_per_iteration, P), basic)  # fmt: skip
     write_csv(run_dir / "fss_measurements.csv",
@@ -535,7 +620,7 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
                ["sim_time_s", *[f"reported_{s}_{a}" for s in sysids for a in "ned"],
                 *[f"reference_{s}_{a}" for s in sysids for a in "ned"]], pilot.log)  # fmt: skip
     write_csv(run_dir / "fss_moves.csv", ["start_s", "end_s", "checked", "stopped",
-              "returned"], pilot.moves)  # fmt: skip
+              "returned", "turn_start_s"], pilot.moves)  # fmt: skip
     if vis is not None:
         write_csv(run_dir / "fss_vision.csv", ["ground_time_s", "observer", "seen", "rel_n_m",
                   "rel_e_m", "rel_d_m", "minus_odometry_n_m", "minus_odometry_e_m",
@@ -558,7 +643,11 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
         "cost_per_iteration": res.min_per_iteration,
         "basic_cost_per_iteration": basic.min_per_iteration[: res.iterations],
         **met,
+        **vis_fig,
         "constraint_violations": met["inner_zone_violations"] + met["hard_range_violations"],
+        "yaw_mode": opt.yaw_mode if face else None,
+        "plan_fov_margin_deg": opt.plan_fov_margin_deg,
+        "tracked_yaw_moves": int(sum(bool(v.tracked.any()) for v in pilot.views)),
         "stops": pilot.stops,
         "returns": pilot.returns,
         "visual_anchor": opt.visual_anchor,
@@ -585,6 +674,26 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
         out["report"] = write_run_report(run_dir)
     (run_dir / "flight.json").write_text(json.dumps(out, indent=2, default=_jsonable) + "\n")
     return out
+
+
+def _fss_visibility(t: np.ndarray, P: np.ndarray, Y: np.ndarray, limits: Any, sensors: Any,
+                    t_iter0: float, t_iter1: float, moves: list[list[Any]],
+                    instants: list[float]) -> dict[str, Any]:  # fmt: skip
+    """The FSS flight's visibility figures (docs/PLANNERS.md "Flights in the simulator"):
+    ``visibility_fraction`` over the FSS iterations — from the end of the move onto the start
+    configuration (take-off and that move excluded) to the last measurement —,
+    ``visibility_fraction_flight`` over the whole measured flight (from ``settle_s`` after the
+    vehicles were ready to the end of the hold), and the iterations split into
+    ``visibility_moves`` (the moves, pilot.moves start..end), ``visibility_turns`` (turning on
+    the spot before a move) and ``visibility_hover`` (the rest: measuring, planning),
+    ``visibility_positioning`` (before the iterations), ``visibility_at_measurements``."""
+    it = (t >= t_iter0) & (t <= t_iter1)
+    fss_moves = [m for m in moves if m[0] >= t_iter0 - 1e-6]
+    mv = interval_mask(t, [(m[0], m[1]) for m in fss_moves]) & it
+    tu = interval_mask(t, [(m[5], m[0] - 1e-6) for m in fss_moves if m[0] > m[5]]) & it & ~mv
+    parts = {"fraction": it, "fraction_flight": np.ones(len(t), dtype=bool), "moves": mv,
+             "turns": tu, "hover": it & ~mv & ~tu, "positioning": t < t_iter0}  # fmt: skip
+    return visibility_figures(t, P, Y, limits, sensors, parts, np.array(instants), "fraction")
 
 
 def _jsonable(o: Any) -> Any:

@@ -390,6 +390,73 @@ def flight_metrics(
     }
 
 
+def interval_mask(t: np.ndarray, intervals: Any) -> np.ndarray:
+    """True where t (T,) [s] lies in one of the closed intervals [(a, b), …] [s]."""
+    t = np.asarray(t, float)
+    m = np.zeros(len(t), dtype=bool)
+    for a, b in intervals:
+        m |= (t >= a) & (t <= b)
+    return m
+
+
+def visibility_figures(
+    t: np.ndarray,
+    P: np.ndarray,
+    Y: np.ndarray,
+    limits: Any,
+    sensors: Any,
+    parts: dict[str, np.ndarray],
+    instants: np.ndarray | None = None,
+    main: str | None = None,
+) -> dict[str, Any]:
+    """Localization links on the truth (``constraints.check(...).localization``: the
+    topology's links within the hard range, FOV, heading, visibility) split over parts of a
+    flight: ``visibility_<name>`` = the fraction of the samples of t (T,) where ``parts[name]``
+    (T,) bool holds that had every link (None for an empty part); with ``instants`` [s] also
+    ``visibility_at_measurements`` (the configuration at those times, nearest sample).  For
+    the ``main`` part: ``visibility_pairs`` (per pair "a-b", 1-based: linked fraction) and
+    ``visibility_lost`` — the fraction of its samples with a pair unlinked because it is beyond
+    the hard range ("range"), because no yaw of either MAV would see the other
+    ("geometry": e.g. their height difference beyond the vertical FOV at their horizontal
+    distance), or else because of the yaws flown ("yaw")."""
+    from gcs.planners import constraints as C
+
+    rep = C.check(P, Y, limits, sensors)
+    loc = rep.localization
+    out: dict[str, Any] = {}
+    for name, m in parts.items():
+        out[f"visibility_{name}"] = float(np.mean(loc[m])) if np.any(m) else None
+    if instants is not None and len(t):
+        k = np.clip(np.searchsorted(t, np.asarray(instants, float)), 0, len(t) - 1)
+        k = k[(np.asarray(instants) >= t[0]) & (np.asarray(instants) <= t[-1])]
+        out["visibility_at_measurements"] = float(np.mean(loc[k])) if len(k) else None
+    if main is not None and np.any(parts[main]):
+        m = parts[main]
+        n = P.shape[1]
+        L = rep.detail["links"][m]
+        out["visibility_pairs"] = {f"{i + 1}-{j + 1}": float(np.mean(L[:, i, j]))
+                                   for i in range(n) for j in range(i + 1, n)}  # fmt: skip
+        d = C.pairwise_distances(P[m])
+        grid = np.linspace(-math.pi, math.pi, 72, endpoint=False)
+        best = np.full(L.shape, -np.inf)  # best margin over the yaw grid, i sees j
+        if sensors is not None:
+            yg = np.broadcast_to(grid, (n, len(grid)))
+            for a in range(0, len(d), 500):  # chunks: (500, n, 72, n)
+                best[a : a + 500] = C.yaw_grid_margins(P[m][a : a + 500], yg, sensors).max(2)
+        possible = (best >= 0) | (np.swapaxes(best, 1, 2) >= 0) | ~limits.fov_check
+        od = C.off_diagonal(n)
+        bad = ~L & od
+        far = bad & (d > limits.range_hard_m)
+        geo = bad & ~far & ~possible
+        yaw = bad & ~far & possible
+        out["visibility_lost"] = {
+            "range": float(np.mean(far.any((1, 2)))),
+            "geometry": float(np.mean(geo.any((1, 2)))),
+            "yaw": float(np.mean(yaw.any((1, 2)))),
+        }
+    return out
+
+
 def write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
     with path.open("w", newline="") as f:
         w = csv.writer(f)

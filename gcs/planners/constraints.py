@@ -192,6 +192,162 @@ def in_fov(p_obs: np.ndarray, yaw_obs: np.ndarray, camera: Camera, p_tgt: np.nda
     return ok
 
 
+def fov_margin(
+    p_obs: np.ndarray, yaw_obs: np.ndarray, camera: Camera, p_tgt: np.ndarray
+) -> np.ndarray:
+    """Angular margin [rad] of ``p_tgt`` inside ``camera``'s rectangular field of view:
+    ``min(h/2 − |atan2(x, z)|, v/2 − |atan2(y, z)|)`` of the target in the optical frame
+    (x right, y down, z forward), so >= 0 exactly where :func:`in_fov` holds (negative outside,
+    by the angle still to turn; behind the camera < h/2 − pi/2 < 0).  Same frames and the same
+    neglect of roll/pitch as :func:`in_fov`; arrays broadcast as there."""
+    d = np.asarray(p_tgt, float) - np.asarray(p_obs, float)
+    c, s = np.cos(yaw_obs), np.sin(yaw_obs)
+    bx = c * d[..., 0] + s * d[..., 1]
+    by = -s * d[..., 0] + c * d[..., 1]
+    b = np.stack([bx, by, np.broadcast_to(d[..., 2], bx.shape)], axis=-1)
+    o = b @ camera.R_body_cam
+    m = np.minimum(
+        camera.fov_h_rad / 2 - np.abs(np.arctan2(o[..., 0], o[..., 2])),
+        camera.fov_v_rad / 2 - np.abs(np.arctan2(o[..., 1], o[..., 2])),
+    )
+    return np.where(o[..., 2] > 1e-9, m, np.minimum(m, -1e-9))
+
+
+def yaw_grid_margins(
+    paths: np.ndarray, yaws: np.ndarray, sensors: SwarmSensors
+) -> np.ndarray:  # fmt: skip
+    """M[s, i, k, j]: margin [rad] (:func:`fov_margin`, best camera of i) of MAV j in MAV i's
+    cameras when i has the yaw ``yaws[i, k]``, for the configurations ``paths`` (S, n, 3) NED
+    [m] (e.g. samples along a move); +inf on the diagonal, -inf for a MAV without cameras."""
+    paths = np.asarray(paths, float)
+    S, n, _ = paths.shape
+    yaws = np.asarray(yaws, float)
+    out = np.full((S, n, yaws.shape[-1], n), -np.inf)
+    for i in range(n):
+        p_i = paths[:, i][:, None, None, :]  # (S, 1, 1, 3)
+        p_j = paths[:, None, :, :]  # (S, 1, n, 3)
+        y = yaws[i][None, :, None]  # (1, K, 1)
+        for cam in sensors.cameras[i]:
+            out[:, i] = np.maximum(out[:, i], fov_margin(p_i, y, cam, p_j))
+        out[:, i, :, i] = np.inf
+    return out
+
+
+@dataclass
+class ViewYaws:
+    """Result of :func:`view_yaws`: ``profile`` (S, n) yaw set-points [rad] (continuous from
+    the current yaws) along the S path samples, ``margin`` (n, n) the worst margin [rad] of j in
+    i's cameras over the turn and the path (+inf on the diagonal), ``needed`` (n, n) the
+    neighbours each MAV was asked to keep in view, ``tracked`` (n,) the MAVs whose yaw changes
+    along the path (no single yaw kept their neighbours in view)."""
+
+    profile: np.ndarray
+    margin: np.ndarray
+    needed: np.ndarray
+    tracked: np.ndarray
+
+    def linked(self) -> np.ndarray:
+        """(n, n): the pair is kept in view by at least one of the two (margin >= 0)."""
+        s = self.margin >= 0
+        return s | s.T
+
+
+def view_yaws(
+    paths: np.ndarray,
+    yaw_now: np.ndarray,
+    sensors: SwarmSensors,
+    cap_rad: float = math.radians(10.0),
+    grid_rad: float = math.radians(2.0),
+    turn_weight: float = 0.05,
+) -> ViewYaws:
+    """Yaw set-points that keep the neighbours in the cameras' view through a move (our
+    construction for the tangible FSS flight; docs/PLANNERS.md "Flights in the simulator").
+
+    paths: (S, n, 3) NED [m], the swarm's configurations along the move (S >= 1, the first =
+    where the vehicles are now: each first turns there from ``yaw_now`` (n,) [rad], the short
+    way, then moves); yaws are tried on a grid of ``grid_rad`` around each current yaw.
+
+    * each MAV i first takes the **one** yaw for the whole move that maximises
+      ``min(worst margin over its needed neighbours, over the turn and every path sample,
+      cap_rad) − turn_weight·|turn|`` — i.e. among the yaws that keep every neighbour at least
+      ``cap_rad`` inside the field of view, the smallest turn; else the best worst margin
+      (a turn costs margin only at ``turn_weight`` rad per rad: a tie-break);
+    * needed neighbours: first all of them; a MAV that cannot keep them all in view (its best
+      margin < 0, e.g. the middle MAV of an obtuse triangle wider than the horizontal FOV)
+      keeps only those that do not see it (a link needs one of the two, constraints module
+      docstring); if every neighbour sees it, it keeps the one it sees best;
+    * a MAV whose needed neighbours no single yaw keeps in view over the whole path, but a
+      yaw per sample would, **tracks**: per sample the same rule from the previous sample's
+      yaw (the caller must leave the vehicle time to turn: :func:`profile_rate`).
+    """
+    paths = np.asarray(paths, float)
+    S, n, _ = paths.shape
+    y0 = np.asarray(yaw_now, float)
+    K = max(8, round(2 * math.pi / grid_rad))
+    off = (np.arange(K) - K // 2) * (2 * math.pi / K)  # turn offsets [-pi, pi), 0 at K // 2
+    cand = y0[:, None] + off[None, :]
+    M = yaw_grid_margins(paths, cand, sensors)  # (S, n, K, n)
+    c0 = K // 2
+    sweep = np.empty_like(M[0])  # the worst margin while turning to k at the first sample
+    sweep[:, c0:] = np.minimum.accumulate(M[0, :, c0:], axis=1)
+    sweep[:, : c0 + 1] = np.minimum.accumulate(M[0, :, c0::-1], axis=1)[:, ::-1]
+    # a neighbour out of view at the current yaw cannot be lost by the turn: only its end counts
+    sweep = np.where(M[0, :, c0 : c0 + 1, :] >= 0, sweep, M[0])
+    Pm = np.minimum(M.min(axis=0), sweep)  # (n, K, n) one yaw over turn + path
+    turn = turn_weight * np.abs(off)
+    od = off_diagonal(n)
+    need = od.copy()
+    k_sel = np.full(n, c0)
+
+    def score(i: int, m: np.ndarray) -> np.ndarray:  # m (K, n) -> (K,)
+        js = need[i]
+        if js.any():
+            return m[:, js].min(axis=1)
+        return np.where(od[i][None, :], m, -np.inf).max(axis=1)  # the best-seen neighbour
+
+    def choose(i: int) -> None:
+        k_sel[i] = int(np.argmax(np.minimum(score(i, Pm[i]), cap_rad) - turn))
+
+    for i in range(n):
+        choose(i)
+    for _ in range(2):  # drop the neighbours that see the MAV itself
+        for i in range(n):
+            if score(i, Pm[i])[k_sel[i]] >= 0:
+                continue
+            sees_me = np.array([j != i and Pm[j, k_sel[j], i] >= 0 for j in range(n)])
+            need[i] = od[i] & ~sees_me
+            choose(i)
+    profile = np.repeat(cand[np.arange(n), k_sel][None, :], S, axis=0)
+    margin = Pm[np.arange(n), k_sel]  # (n, n)
+    tracked = np.zeros(n, dtype=bool)
+    for i in range(n):
+        if S < 2 or score(i, Pm[i])[k_sel[i]] >= 0:
+            continue
+        # a yaw per sample: from the first sample's best (with the turn), then step by step
+        k = int(np.argmax(np.minimum(score(i, sweep[i]), cap_rad) - turn))
+        ks = [k]
+        for s in range(1, S):
+            step = turn_weight * np.abs(off - off[k])
+            k = int(np.argmax(np.minimum(score(i, M[s, i]), cap_rad) - step))
+            ks.append(k)
+        mt = np.minimum(sweep[i, ks[0]], np.min(M[np.arange(S), i, ks], axis=0))
+        if score(i, mt[None, :])[0] > score(i, margin[i][None, :])[0]:
+            profile[:, i] = np.unwrap(cand[i, ks])
+            margin[i] = mt
+            tracked[i] = True
+    margin = np.where(od, margin, np.inf)
+    return ViewYaws(profile, margin, need, tracked)
+
+
+def profile_rate(profile: np.ndarray) -> float:
+    """Largest yaw change per unit path parameter [rad] of a :class:`ViewYaws` profile (S, n)
+    sampled at s = 0, 1/(S−1), …, 1 (0 for a constant profile)."""
+    p = np.asarray(profile, float)
+    if len(p) < 2:
+        return 0.0
+    return float(np.abs(np.diff(p, axis=0)).max() * (len(p) - 1))
+
+
 def sees_matrix(p: np.ndarray, yaw: np.ndarray, sensors: SwarmSensors) -> np.ndarray:
     """S[..., i, j] = MAV i sees MAV j in one of its cameras.  p (..., n, 3), yaw (..., n)."""
     n = p.shape[-2]
