@@ -133,7 +133,9 @@ class MavlinkBoard:
     Each setpoint becomes SET_ATTITUDE_TARGET: roll/pitch in the quaternion (yaw = the board's
     current yaw, so the attitude part does not command a heading), the yaw *rate* in
     ``body_yaw_rate``, thrust 0..1; type_mask ignores the roll and pitch rates.  The last
-    setpoint is re-sent at ``keepalive_hz`` (PX4 leaves OFFBOARD after 0.5 s without one).
+    setpoint is re-sent when none was sent for a ``1 / keepalive_hz`` period (PX4 leaves
+    OFFBOARD after 0.5 s without one), so the stream never drops below ``keepalive_hz`` and a
+    loop that sends faster (the onboard loop at the camera rate) is not doubled by re-sends.
     A reader thread keeps the latest ATTITUDE / DISTANCE_SENSOR / SYS_STATUS / HEARTBEAT;
     :meth:`add_listener` hands other messages of the autopilot (e.g. the PX4Flow's forwarded
     OPTICAL_FLOW) to a callback.  :meth:`start_offboard` is the acknowledged start of a
@@ -180,6 +182,7 @@ class MavlinkBoard:
         self._ack_cond = threading.Condition(self._lock)
         self._acks: dict[int, int] = {}
         self._sp: AttitudeSetpoint | None = None
+        self._sent_at = -math.inf  # time.monotonic() of the last setpoint sent
         self._fields: dict[str, Any] = {}
         self._last_rx: float | None = None
         self._yaw = 0.0
@@ -223,10 +226,12 @@ class MavlinkBoard:
 
     def _keepalive(self) -> None:
         next_hb = 0.0
-        while not self._stop.wait(self.keepalive_s):
+        wait = self.keepalive_s
+        while not self._stop.wait(wait):
             with self._lock:
                 sp = self._sp
-            if sp is not None:
+            resend, wait = self._keepalive_due(time.monotonic())
+            if sp is not None and resend:
                 with contextlib.suppress(LinkError):
                     self._send(sp)
             if self.heartbeat_s and time.monotonic() >= next_hb:
@@ -235,6 +240,15 @@ class MavlinkBoard:
                     self.conn.mav.heartbeat_send(
                         self.mv.MAV_TYPE_ONBOARD_CONTROLLER, self.mv.MAV_AUTOPILOT_INVALID, 0, 0, 0
                     )
+
+    def _keepalive_due(self, now: float) -> tuple[bool, float]:
+        """(re-send the last setpoint now?, seconds until the keepalive thread looks again):
+        only when nothing was sent for a keepalive period (2 % slack for a late wake-up);
+        else when that period will have passed since the last send."""
+        since = now - self._sent_at
+        if since >= 0.98 * self.keepalive_s:
+            return True, self.keepalive_s
+        return False, self.keepalive_s - since
 
     def _send(self, sp: AttitudeSetpoint) -> None:
         with self._lock:
@@ -250,6 +264,7 @@ class MavlinkBoard:
                 0.0, 0.0, float(sp.yaw_rate_rad_s), float(min(max(sp.thrust, 0.0), 1.0)),
             )  # fmt: skip
             self.sent += 1
+            self._sent_at = time.monotonic()
         except OSError as e:
             raise LinkError(f"MAVLink board {self.target[0]}: send failed: {e}") from None
 
