@@ -28,6 +28,22 @@ from gcs.geometry import quat_from_euler
 from gcs.types import AttitudeSetpoint, BoardTelemetry
 
 INT_PARAM_TYPES = {1, 2, 3, 4, 5, 6}  # MAV_PARAM_TYPE_UINT8 .. INT32
+BOARD_READS = ("ATTITUDE", "DISTANCE_SENSOR", "SYS_STATUS", "HEARTBEAT")
+"""The telemetry :class:`MavlinkBoard` itself reads (besides its listeners' messages)."""
+AUTOPILOT_STREAMS = (
+    "ATTITUDE_QUATERNION",
+    "LOCAL_POSITION_NED",
+    "ODOMETRY",
+    "OPTICAL_FLOW_RAD",
+    "BATTERY_STATUS",
+    "SYSTEM_TIME",
+    "EXTENDED_SYS_STATE",
+    "HOME_POSITION",
+    "MISSION_CURRENT",
+)
+"""Streams a PX4-class autopilot (and ``gcs sim``) sends by default that a companion computer
+driving attitude setpoints may not need: :meth:`MavlinkBoard.stop_unread_streams` turns off
+those that neither the board nor a listener reads."""
 
 
 def _mavutil():
@@ -314,6 +330,31 @@ class MavlinkBoard:
             if command in self._acks:
                 return self._acks.pop(command)
         raise LinkError(f"system {self.target[0]}: no COMMAND_ACK for command {command}")
+
+    def stop_unread_streams(
+        self, candidates: tuple[str, ...] = AUTOPILOT_STREAMS, timeout_s: float = 0.5
+    ) -> dict[str, int | None]:
+        """Turn off, on this link only, the autopilot's streams that nothing here reads
+        (MAV_CMD_SET_MESSAGE_INTERVAL, interval -1: standard MAVLink; PX4 and ``gcs sim`` keep
+        a stream set per link, so the ground station's telemetry is not touched).  Returns
+        the MAV_RESULT per message (None: no answer — the rest is then not tried); a refusal
+        is not an error (the messages keep coming and are ignored, as before)."""
+        used = set(BOARD_READS) | set(self._listeners)
+        out: dict[str, int | None] = {}
+        for name in candidates:
+            if name in used:
+                continue
+            msgid = getattr(self.mv, f"MAVLINK_MSG_ID_{name}", None)
+            if msgid is None:
+                continue
+            try:
+                out[name] = self.command(
+                    self.mv.MAV_CMD_SET_MESSAGE_INTERVAL, float(msgid), -1.0, timeout_s=timeout_s
+                )
+            except LinkError:
+                out[name] = None
+                break
+        return out
 
     def wait_alive(self, timeout_s: float = 5.0) -> None:
         """Wait (wall time) until the autopilot has been heard; LinkError naming the URL."""

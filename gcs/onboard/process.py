@@ -194,6 +194,13 @@ def open_board(cfg: VehicleConfig, clock: Clock) -> Any:
     except GcsError:
         mb.close()
         raise
+    # issue 6 (CPU per frame): of the ~110 telemetry messages/s a PX4-class autopilot streams,
+    # the process reads ATTITUDE, DISTANCE_SENSOR, OPTICAL_FLOW, SYS_STATUS and HEARTBEAT; the
+    # rest is turned off on this link (the ground station's streams are its own)
+    res = mb.stop_unread_streams()
+    refused = [n for n, r in res.items() if r != 0]  # MAV_RESULT_ACCEPTED = 0
+    if refused:
+        log.info("autopilot kept streams the process does not read: %s", ", ".join(refused))
     return mb
 
 

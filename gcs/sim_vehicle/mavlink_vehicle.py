@@ -10,7 +10,7 @@ Two classes:
   setpoint-loss failsafe (no offboard setpoint for ``COM_OF_LOSS_T`` → hover for
   ``SIM_FS_HOVER_T`` → land).
 * :class:`MavlinkVehicle` — the MAVLink endpoint (pymavlink's codec, MAVLink 2, optional signing):
-  telemetry streams at configurable intervals (plus the field sensor, below), commands (COMMAND_LONG/INT, each answered with a
+  telemetry streams at configurable intervals (plus the field sensor, below; per link, below), commands (COMMAND_LONG/INT, each answered with a
   COMMAND_ACK — unsupported ones with MAV_RESULT_UNSUPPORTED), parameters, missions, FTP (answered
   with NAK), TIMESYNC.  It is transport-agnostic: feed it datagrams with
   :meth:`MavlinkVehicle.receive` and give it a ``send(data, addr_or_None)`` callable.
@@ -28,6 +28,14 @@ gets integer parameters bytewise (the int32 bits in the float field), every othe
 pymavlink scripts) gets the C-cast float.  Incoming PARAM_SET values for integer parameters are
 decoded by value: an integral finite float is a C-cast, anything else (denormal, NaN) is the
 bytewise bit pattern.  ``param_encoding`` forces one encoding for all peers.
+
+Message intervals per link (as PX4 keeps a stream set per MAVLink instance): the vehicle's
+streams run at ``DEFAULT_RATES_HZ`` / ``rates_hz`` for every peer; ``MAV_CMD_SET_MESSAGE_INTERVAL``
+changes them *for the address it came from only* (interval -1: off, 0: back to the vehicle's
+rate), and ``GET_MESSAGE_INTERVAL`` / ``REQUEST_MESSAGE(MESSAGE_INTERVAL)`` answer that link's
+interval.  So a companion computer on the vehicle's API link can turn off what it does not read
+(``gcs onboard`` does, docs/ONBOARD.md) without thinning the ground station's telemetry.  A
+message due for several peers is encoded once and sent to each.
 
 Signing: with a 32-byte key, outgoing frames are signed and incoming frames must be signed with
 the key; unsigned frames (except RADIO_STATUS), wrongly signed frames and replays (a signature the
@@ -791,6 +799,9 @@ class MavlinkVehicle:
             if name in MSG_IDS:
                 self.intervals[MSG_IDS[name]] = 1.0 / hz if hz > 0 else -1.0
         self._next_due: dict[int, float] = dict.fromkeys(self.intervals, 0.0)
+        # per-link overrides (module docstring): address -> {msgid: interval [s] or -1}
+        self.link_intervals: dict[Addr, dict[int, float]] = {}
+        self._link_due: dict[Addr, dict[int, float]] = {}
         self._uploads: dict[tuple[Addr, int], _Upload] = {}
         self.silent = False  # fault injection: a vehicle that stops responding
         self._last_reached: int = -1
@@ -845,8 +856,9 @@ class MavlinkVehicle:
     def time_usec(self) -> int:
         return int(self.world.t * 1e6)
 
-    def send(self, msg: Any, to: Addr | None = None) -> None:
-        """Pack and send one message to ``to`` or to every destination and peer."""
+    def send(self, msg: Any, to: Addr | list[Addr] | None = None) -> None:
+        """Pack and send one message to ``to`` (a list: each of them, packed once) or to
+        every destination and peer."""
         if self.silent:
             return
         if self.signing and not self.mav.signing.sign_outgoing:
@@ -854,6 +866,10 @@ class MavlinkVehicle:
         self.mav.send(msg)
         self.counters["tx_frames"] += 1
         data = self.out.buf
+        if isinstance(to, list):
+            for a in to:
+                self._send_fn(data, a)
+            return
         if to is not None:
             self._send_fn(data, to)
             return
@@ -1107,10 +1123,10 @@ class MavlinkVehicle:
             result = R.MAV_RESULT_ACCEPTED
             after = lambda: self._produce(R.MAVLINK_MSG_ID_AUTOPILOT_VERSION, addr)  # noqa: E731
         elif cmd == R.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(p[0], p[1])
+            result = self._set_interval(p[0], p[1], addr)
         elif cmd == R.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid in self.intervals:
+            if mid in self.intervals or mid in self.link_intervals.get(addr, {}):
                 result = R.MAV_RESULT_ACCEPTED
                 after = lambda: self._send_interval(mid, addr)  # noqa: E731
             else:
@@ -1151,27 +1167,36 @@ class MavlinkVehicle:
         self.params.load()
         self.ap.est.reset()
 
-    def _set_interval(self, msgid_f: float, us: float) -> int:
+    def _set_interval(self, msgid_f: float, us: float, addr: Addr) -> int:
+        """SET_MESSAGE_INTERVAL for the link ``addr`` (module docstring)."""
         if not (math.isfinite(msgid_f) and math.isfinite(us)):
             return mv.MAV_RESULT_DENIED
         msgid = int(msgid_f)
         if msgid not in self._producers():
             return mv.MAV_RESULT_DENIED
+        link = self.link_intervals.setdefault(addr, {})
+        due = self._link_due.setdefault(addr, {})
         if us == -1:
-            self.intervals[msgid] = -1.0
-        elif us == 0:
-            name = MSG_NAMES.get(msgid)
-            hz = DEFAULT_RATES_HZ.get(name or "", 0.0)
-            self.intervals[msgid] = 1.0 / hz if hz > 0 else -1.0
+            link[msgid] = -1.0
+        elif us == 0:  # the vehicle's own rate again
+            link.pop(msgid, None)
+            due.pop(msgid, None)
+            return mv.MAV_RESULT_ACCEPTED
         elif us > 0:
-            self.intervals[msgid] = max(us / 1e6, 0.001)
+            link[msgid] = max(us / 1e6, 0.001)
         else:
             return mv.MAV_RESULT_DENIED
-        self._next_due[msgid] = self.world.t
+        due[msgid] = self.world.t
         return mv.MAV_RESULT_ACCEPTED
 
+    def _interval_for(self, msgid: int, addr: Addr | None) -> float | None:
+        link = self.link_intervals.get(addr) if addr is not None else None
+        if link is not None and msgid in link:
+            return link[msgid]
+        return self.intervals.get(msgid)
+
     def _send_interval(self, msgid: int, addr: Addr) -> None:
-        iv = self.intervals.get(msgid)
+        iv = self._interval_for(msgid, addr)
         us = -1 if iv is None or iv < 0 else round(iv * 1e6)
         self.send(self.mav.message_interval_encode(msgid, us), addr)
 
@@ -1469,9 +1494,17 @@ class MavlinkVehicle:
             mv.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
         }
 
-    def _produce(self, msgid: int, addr: Addr | None = None) -> None:
+    def _produce(self, msgid: int, addr: Addr | list[Addr] | None = None) -> None:
+        """Send message ``msgid`` now to ``addr`` (a list: each of them; None: every target)."""
+        if isinstance(addr, list):
+            if len(addr) == len(self.targets()):
+                addr = None  # everyone: the usual path
+            elif msgid == mv.MAVLINK_MSG_ID_MISSION_CURRENT:
+                for a in addr:
+                    self._send_mission_current(a)
+                return
         if msgid == mv.MAVLINK_MSG_ID_MISSION_CURRENT:
-            self._send_mission_current(addr)
+            self._send_mission_current(addr)  # type: ignore[arg-type]
             return
         fn = self._producers().get(msgid)
         if fn is not None:
@@ -1484,13 +1517,29 @@ class MavlinkVehicle:
         if self.silent:
             return
         t = self.world.t
+        links = self.link_intervals
+        targets = self.targets() if links else None
         for msgid, iv in self.intervals.items():
             if iv <= 0:
                 continue
             due = self._next_due.get(msgid, 0.0)
             if t + 1e-9 >= due:
                 self._next_due[msgid] = due + iv if t - due < iv else t + iv
-                self._produce(msgid)
+                if targets is None:
+                    self._produce(msgid)
+                    continue
+                to = [a for a in targets if msgid not in links.get(a, ())]
+                if to:
+                    self._produce(msgid, to)
+        for addr, link in links.items():  # the links' own rates
+            dues = self._link_due.setdefault(addr, {})
+            for msgid, iv in link.items():
+                if iv <= 0:
+                    continue
+                due = dues.get(msgid, 0.0)
+                if t + 1e-9 >= due:
+                    dues[msgid] = due + iv if t - due < iv else t + iv
+                    self._produce(msgid, addr)
         fs = self.world.sensors.field
         if fs is not None and self.opts.rates_hz.get("FIELD", 1.0) > 0:
             smp = fs.take(self.i)
