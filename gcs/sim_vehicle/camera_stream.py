@@ -24,9 +24,15 @@ Rendering.  With ``render_workers`` > 0 (the default: one worker per core, at mo
 are rendered in worker processes (multiprocessing ``spawn`` context, started and warmed up
 before the ports open): the simulator thread only copies the snapshot into a job, and picks
 up finished frames from shared-memory slots (two per worker) in its select loop, so physics
-and telemetry never wait for rendering.  When every slot is busy, each camera keeps only its
-newest due exposure (older ones are counted in ``frames_skipped``); the camera served least
-recently goes first, so an overloaded machine lowers every camera's rate evenly.  Workers run
+and telemetry never wait for rendering.  When every slot is busy, due exposures wait in a short
+per-camera queue and are rendered in order, one at a time per camera (frames reach a client in
+exposure order); an exposure is skipped (counted in ``frames_skipped``) only once it is older
+than ``MAX_EXPOSURE_AGE_PERIODS`` frame periods when a slot frees up.  So a render worker
+descheduled for a few tens of milliseconds delivers its backlog a little late instead of
+losing frames, while under sustained overload the latency stays bounded and each camera keeps
+its newest exposures (before, a camera kept only its newest due exposure: any delay longer than
+the time to the next exposure skipped a frame).  The camera served least recently goes first,
+so an overloaded machine lowers every camera's rate evenly.  Workers run
 at a lower priority (``WORKER_NICE``) than the simulator thread.  With ``render_workers=0`` frames are
 rendered inline in the simulator thread, every due exposure, at the cost of the physics rate.
 
@@ -97,6 +103,10 @@ keeps the ring centre error well below the detector's, at about half the cost)."
 NOISE_STD = 2.0
 """Additive sensor noise of the stream's frames [grey levels]."""
 WORKER_START_TIMEOUT_S = 120.0
+MAX_EXPOSURE_AGE_PERIODS = 1.6
+"""A due exposure still waiting for a render slot is skipped once it is older than this many
+frame periods of its camera (simulated time): 53 ms at 30 fps — a burst of descheduling up to
+about that long costs latency, not frames, and no frame is delivered staler than that."""
 WORKER_NICE = 5
 """Render workers run this much nicer than the simulator thread, so that physics and telemetry
 keep their share of the CPU when rendering cannot keep up (with Linux's session autogroups,
@@ -543,7 +553,7 @@ class CameraStreams:
         self.wall0 = time.time() - world.t
         n = world.n
         self._next_t = np.zeros(n)
-        self._pending: list[_Exposure | None] = [None] * n
+        self._pending: list[list[_Exposure]] = [[] for _ in range(n)]  # oldest first
         self._inflight = np.zeros(n, dtype=np.int64)
         self._served = [-1] * n  # dispatch counter at each camera's last dispatch
         self._dispatches = 0
@@ -692,25 +702,32 @@ class CameraStreams:
                 self.frames_rendered += 1
                 self._deliver(i, t, img)
                 continue
-            if self._pending[i] is not None:
-                self.frames_skipped += 1
-            self._pending[i] = _Exposure(t, k, snap[0], snap[1], occl)
+            self._pending[i].append(_Exposure(t, k, snap[0], snap[1], occl))
         if self.pool is not None:
             self._dispatch()
 
     def _dispatch(self) -> None:
         pool = self.pool
         assert pool is not None
+        t = self.world.t
+        for i, q in enumerate(self._pending):  # too old to be worth rendering (module docstring)
+            max_age = MAX_EXPOSURE_AGE_PERIODS / self.rig.cams[i].fps
+            while q and t - q[0].t > max_age + 1e-9:
+                q.pop(0)
+                self.frames_skipped += 1
         while pool.free_slots():
-            waiting = [(self._served[i], i) for i, e in enumerate(self._pending) if e is not None]
+            waiting = [
+                (self._served[i], i)
+                for i, q in enumerate(self._pending)
+                if q and self._inflight[i] == 0  # one frame per camera at a time: in order
+            ]
             if not waiting:
-                return
+                break
             _, i = min(waiting)  # the camera served least recently first
-            e = self._pending[i]
-            assert e is not None
+            e = self._pending[i][0]
             if not pool.submit(i, e.t, e.pos, e.att, e.k, e.occlusion):
                 break
-            self._pending[i] = None
+            self._pending[i].pop(0)
             self._inflight[i] += 1
             self._served[i] = self._dispatches
             self._dispatches += 1
