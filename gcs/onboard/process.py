@@ -11,8 +11,10 @@ detector (:class:`gcs.vision.detector.RingDetector` for the calibration and the 
 
 Order: detector (warmed up), camera (one frame read), board (armed), PX4Flow, relay.
 
-Threads: a camera thread reads frames into a one-slot mailbox (a frame not yet taken when the
-next arrives is replaced and counted as dropped by the loop); the main thread takes frames
+Threads: a camera thread reads frames into a two-slot mailbox (taken oldest first; a frame
+arriving when two wait pushes out the oldest, counted as dropped by the loop — so a loop
+descheduled for up to a frame period processes the frame late instead of losing it, and never
+runs more than a frame behind); the main thread takes frames
 (camera rate) or, after a control period without one, runs a control step on odometry, so the
 board sees setpoints at ≥ 20 Hz whatever the camera does.
 
@@ -30,6 +32,7 @@ import contextlib
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -224,28 +227,30 @@ def make_clock(mode: str, rate: float, camera_source: str) -> Clock:
 
 
 class _Mailbox:
-    """One-slot frame hand-over from the camera thread (newest wins)."""
+    """Frame hand-over from the camera thread: up to ``slots`` frames, oldest taken first; a
+    frame arriving when all slots are full pushes out the oldest (counted in ``replaced``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, slots: int = 2) -> None:
         self.cond = threading.Condition()
-        self.frame: Frame | None = None
+        self.frames: deque[Frame] = deque()
+        self.slots = slots
         self.replaced = 0
         self.ended = False
         self.error: BaseException | None = None
 
     def put(self, f: Frame) -> None:
         with self.cond:
-            if self.frame is not None:
+            if len(self.frames) >= self.slots:
+                self.frames.popleft()
                 self.replaced += 1
-            self.frame = f
+            self.frames.append(f)
             self.cond.notify()
 
     def take(self, timeout: float) -> Frame | None:
         with self.cond:
-            if self.frame is None and not self.ended:
+            if not self.frames and not self.ended:
                 self.cond.wait(timeout)
-            f, self.frame = self.frame, None
-            return f
+            return self.frames.popleft() if self.frames else None
 
 
 def _camera_thread(cam: CameraSource, box: _Mailbox, stop: threading.Event) -> None:
