@@ -55,6 +55,41 @@ class _MemBoard:
         pass
 
 
+def cpu_summary(r: dict) -> dict:
+    """CPU per camera frame of each part of a ``--processes`` run (docs/BENCHMARKS.md "##
+    Onboard": process CPU time over frames — robust on a shared machine, unlike missed-frame
+    counts): the simulator's main process and its render workers per frame rendered, the
+    onboards per frame received (min / median / max), and the cores each part used."""
+    import statistics
+
+    out: dict = {}
+    ren = r.get("sim_render") or {}
+    rms, rcores, sim_cores = (
+        ren.get("cpu_ms_per_frame"),
+        ren.get("cpu_cores"),
+        r.get("sim_cpu_cores"),
+    )
+    if rms is not None:
+        out["render_workers_ms"] = rms
+    if sim_cores is not None and rms and rcores:
+        # wall = render CPU / render cores: sim main CPU per rendered frame
+        out["sim_main_ms"] = round(sim_cores * rms / rcores, 3)
+    per = [v["cpu_ms_per_frame"] for v in r.get("vehicles", []) if v.get("frames")]
+    if per:
+        out["onboard_ms_min"] = min(per)
+        out["onboard_ms_median"] = round(statistics.median(per), 3)
+        out["onboard_ms_max"] = max(per)
+    out["cores"] = {
+        "sim_main": sim_cores,
+        "render_workers": rcores,
+        "onboards": r.get("onboard_cpu_cores_total"),
+        "total": round(
+            sum(x for x in (sim_cores, rcores, r.get("onboard_cpu_cores_total")) if x), 3
+        ),
+    }
+    return out
+
+
 def run_bench(frames: int = 300, unique: int = 30, seed: int = 0, noise_std: float = 2.0) -> dict:
     import numpy as np
 
@@ -148,10 +183,15 @@ def bench_onboard(
             raise UsageError(f"--processes {processes}: expected 1..50")
         if layout not in ("chain", "row"):
             raise UsageError(f"--layout {layout}: expected chain or row")
+        import os
+
+        load0 = os.getloadavg()[0]
         r = bench_processes(
             processes, duration_s=duration, speed=speed, board=board, layout=layout,
             runs_root=Path("runs"),
         )  # fmt: skip
+        r["load_average_1min_before"] = load0
+        r["cpu_ms_per_frame"] = cpu_summary(r)
         if json_out:
             print_json(r)
             return
@@ -160,6 +200,15 @@ def bench_onboard(
             f"{r['frames']}/{r['expected_frames']} ({r['dropped_frames']} dropped by the loops, "
             f"{r['frames_missed']} missed) — target real time, no missed frames: "
             f"{'met' if r['ok'] else 'MISSED'}; logs {r['run_dir']}",
+            highlight=False,
+        )
+        c, ren = r["cpu_ms_per_frame"], r.get("sim_render") or {}
+        console.print(
+            f"  render pool: {ren.get('frames_rendered')} rendered, {ren.get('frames_skipped')} "
+            f"skipped, {ren.get('client_drops')} client drops; CPU per frame: sim main "
+            f"{c.get('sim_main_ms')} ms, render {c.get('render_workers_ms')} ms, onboards "
+            f"{c.get('onboard_ms_min')}-{c.get('onboard_ms_max')} ms; cores {c['cores']}; "
+            f"load {r['load_average_1min_before']:.1f} -> {r['load_average_1min']:.1f}",
             highlight=False,
         )
         for v in r["vehicles"]:

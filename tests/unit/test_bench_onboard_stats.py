@@ -24,3 +24,22 @@ def test_camera_stats_line_is_read_back(tmp_path):
     log.write_text("gcs sim: camera stats {broken\n")
     assert sim_camera_stats(log) is None
     assert sim_camera_stats(tmp_path / "missing.log") is None
+
+
+def test_cpu_summary_per_frame_of_each_part():
+    from gcs.cli.bench_onboard import cpu_summary
+
+    r = {
+        "sim_cpu_cores": 0.3,
+        "onboard_cpu_cores_total": 0.6,
+        "sim_render": {"cpu_ms_per_frame": 2.0, "cpu_cores": 0.6},
+        "vehicles": [
+            {"frames": 600, "cpu_ms_per_frame": 2.4},
+            {"frames": 590, "cpu_ms_per_frame": 2.0},
+            {"frames": 0, "cpu_ms_per_frame": 9.9},  # no frames: not counted
+        ],
+    }
+    c = cpu_summary(r)
+    assert c["sim_main_ms"] == 1.0  # 0.3 cores over the wall time of 0.6 cores of 2 ms frames
+    assert (c["onboard_ms_min"], c["onboard_ms_median"], c["onboard_ms_max"]) == (2.0, 2.2, 2.4)
+    assert c["cores"]["total"] == 1.5
