@@ -25,6 +25,7 @@ Choices where the paper is vague (written down here, used by every planner):
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -259,6 +260,8 @@ def view_yaws(
     cap_rad: float = math.radians(10.0),
     grid_rad: float = math.radians(2.0),
     turn_weight: float = 0.05,
+    max_track_rad: float = math.radians(90.0),
+    max_combinations: int = 4096,
 ) -> ViewYaws:
     """Yaw set-points that keep the neighbours in the cameras' view through a move (our
     construction for the tangible FSS flight; docs/PLANNERS.md "Flights in the simulator").
@@ -272,13 +275,17 @@ def view_yaws(
       cap_rad) − turn_weight·|turn|`` — i.e. among the yaws that keep every neighbour at least
       ``cap_rad`` inside the field of view, the smallest turn; else the best worst margin
       (a turn costs margin only at ``turn_weight`` rad per rad: a tie-break);
-    * needed neighbours: first all of them; a MAV that cannot keep them all in view (its best
-      margin < 0, e.g. the middle MAV of an obtuse triangle wider than the horizontal FOV)
-      keeps only those that do not see it (a link needs one of the two, constraints module
-      docstring); if every neighbour sees it, it keeps the one it sees best;
+    * needed neighbours: each MAV may keep all its neighbours in view or only one of them
+      (the middle MAV of a near line cannot see both: a link needs one of the two, module
+      docstring); of all the combinations (n^n, at most ``max_combinations``; beyond, every
+      MAV keeps all) the one whose worst-covered pair has the largest margin (capped at
+      ``cap_rad``) wins, ties to more directed views (the visual anchor uses them all), then
+      to smaller turns; a MAV then *needs* the neighbours of its option that do not see it;
     * a MAV whose needed neighbours no single yaw keeps in view over the whole path, but a
       yaw per sample would, **tracks**: per sample the same rule from the previous sample's
-      yaw (the caller must leave the vehicle time to turn: :func:`profile_rate`).
+      yaw, each step at most ``max_track_rad / (S − 1)`` (a continuous profile, at most
+      ``max_track_rad`` over the move; the caller must leave the vehicle time to turn:
+      :func:`profile_rate`).
     """
     paths = np.asarray(paths, float)
     S, n, _ = paths.shape
@@ -297,7 +304,6 @@ def view_yaws(
     turn = turn_weight * np.abs(off)
     od = off_diagonal(n)
     need = od.copy()
-    k_sel = np.full(n, c0)
 
     def score(i: int, m: np.ndarray) -> np.ndarray:  # m (K, n) -> (K,)
         js = need[i]
@@ -305,18 +311,40 @@ def view_yaws(
             return m[:, js].min(axis=1)
         return np.where(od[i][None, :], m, -np.inf).max(axis=1)  # the best-seen neighbour
 
-    def choose(i: int) -> None:
-        k_sel[i] = int(np.argmax(np.minimum(score(i, Pm[i]), cap_rad) - turn))
-
+    # options per MAV: keep all neighbours in view, or one of them; every combination of the
+    # options (n^n, at most max_combinations) is scored by its worst-covered pair (a link needs
+    # one of the two), then the directed views kept (the visual anchor), then the turns
+    opts: list[list[tuple[np.ndarray, int]]] = []
     for i in range(n):
-        choose(i)
-    for _ in range(2):  # drop the neighbours that see the MAV itself
-        for i in range(n):
-            if score(i, Pm[i])[k_sel[i]] >= 0:
-                continue
-            sees_me = np.array([j != i and Pm[j, k_sel[j], i] >= 0 for j in range(n)])
-            need[i] = od[i] & ~sees_me
-            choose(i)
+        sets = [od[i]] + [np.eye(n, dtype=bool)[j] for j in range(n) if j != i]
+        row = []
+        for js in sets:
+            need[i] = js
+            row.append((js, int(np.argmax(np.minimum(score(i, Pm[i]), cap_rad) - turn))))
+        opts.append(row)
+    combos = itertools.product(*[range(len(o)) for o in opts])
+    if math.prod(len(o) for o in opts) > max_combinations:
+        combos = iter([tuple(0 for _ in range(n))])  # large swarms: every MAV keeps all in view
+    iu, ju = np.triu_indices(n, 1)
+    best: tuple[tuple[float, int, float], tuple[int, ...]] | None = None
+    for combo in combos:
+        ks = np.array([opts[i][c][1] for i, c in enumerate(combo)])
+        m = Pm[np.arange(n), ks]  # (n, n)
+        cover = np.maximum(m[iu, ju], m[ju, iu])
+        worst = float(np.minimum(cover, cap_rad).min()) if len(iu) else 0.0
+        # lexicographic: the worst pair (1 deg steps), the directed views, the turns
+        val = (
+            math.floor(worst / math.radians(1.0)),
+            int((m[od] >= 0).sum()),
+            -float(turn[ks].sum()),
+        )
+        if best is None or val > best[0]:
+            best = (val, combo)
+    assert best is not None
+    k_sel = np.array([opts[i][c][1] for i, c in enumerate(best[1])])
+    for i, c in enumerate(best[1]):
+        sees_me = np.array([j != i and Pm[j, k_sel[j], i] >= 0 for j in range(n)])
+        need[i] = opts[i][c][0] & ~sees_me  # what i itself must keep (for the tracking)
     profile = np.repeat(cand[np.arange(n), k_sel][None, :], S, axis=0)
     margin = Pm[np.arange(n), k_sel]  # (n, n)
     tracked = np.zeros(n, dtype=bool)
@@ -327,8 +355,9 @@ def view_yaws(
         k = int(np.argmax(np.minimum(score(i, sweep[i]), cap_rad) - turn))
         ks = [k]
         for s in range(1, S):
-            step = turn_weight * np.abs(off - off[k])
-            k = int(np.argmax(np.minimum(score(i, M[s, i]), cap_rad) - step))
+            step = np.abs(off - off[k])
+            reach = np.where(step <= max_track_rad / (S - 1) + 1e-9, -turn_weight * step, -np.inf)
+            k = int(np.argmax(np.minimum(score(i, M[s, i]), cap_rad) + reach))
             ks.append(k)
         mt = np.minimum(sweep[i, ks[0]], np.min(M[np.arange(S), i, ks], axis=0))
         if score(i, mt[None, :])[0] > score(i, margin[i][None, :])[0]:
@@ -337,6 +366,27 @@ def view_yaws(
             tracked[i] = True
     margin = np.where(od, margin, np.inf)
     return ViewYaws(profile, margin, need, tracked)
+
+
+def links_possible(
+    paths: np.ndarray,
+    sensors: SwarmSensors,
+    topology: str = "all",
+    grid_rad: float = math.radians(5.0),
+) -> bool:
+    """True when at every configuration of ``paths`` (S, n, 3) NED [m] the links of the
+    ``topology`` are *possible* by the cameras: each needed pair has a yaw of one of the two
+    (on a ``grid_rad`` grid) that sees the other — what no yaw can fix, e.g. a height
+    difference beyond the vertical FOV at their horizontal distance (ranges are not tested)."""
+    paths = np.asarray(paths, float)
+    n = paths.shape[-2]
+    if n < 2:
+        return True
+    K = max(8, round(2 * math.pi / grid_rad))
+    grid = np.broadcast_to(np.linspace(-math.pi, math.pi, K, endpoint=False), (n, K))
+    best = yaw_grid_margins(paths, grid, sensors).max(axis=2)  # (S, n, n)
+    L = (best >= 0) | (np.swapaxes(best, 1, 2) >= 0)
+    return bool(np.all(_topology_ok(L & off_diagonal(n), topology)))
 
 
 def profile_rate(profile: np.ndarray) -> float:

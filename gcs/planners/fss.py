@@ -296,6 +296,9 @@ class TangibleParams:
     face_neighbours: bool = True
     max_halvings: int = 5
     repair: str = "project"  # or "halve" (docs/PLANNERS.md "repair")
+    # also require the cameras' links to be possible at 1/5 … 4/5 of the straight moves
+    # (constraints.links_possible; the FSS flight, docs/PLANNERS.md "neighbours in camera view")
+    path_links: bool = False
 
 
 @dataclass
@@ -365,10 +368,19 @@ def _config_ok(
 
 
 def _path_hard_ok(
-    p0: np.ndarray, p1: np.ndarray, limits: C.LocalizationLimits, samples: int = 11
+    p0: np.ndarray,
+    p1: np.ndarray,
+    limits: C.LocalizationLimits,
+    samples: int = 11,
+    path_sensors: C.SwarmSensors | None = None,
 ) -> bool:
-    """Inner zone and hard range along the synchronised straight moves p0 -> p1 (n, 3)."""
+    """Inner zone and hard range along the synchronised straight moves p0 -> p1 (n, 3); with
+    ``path_sensors`` also the links possible by the cameras at 1/5 … 4/5 of the moves."""
     n = len(p0)
+    if path_sensors is not None and limits.fov_check and n > 1:
+        s = np.linspace(0.0, 1.0, 6)[1:-1, None, None]
+        if not C.links_possible(p0[None] + s * (p1 - p0)[None], path_sensors, limits.topology):
+            return False
     od = C.off_diagonal(n)
     for s in np.linspace(0, 1, samples):
         d = C.pairwise_distances(p0 + s * (p1 - p0))
@@ -530,6 +542,7 @@ def feasible_targets(
     repair: str = "project",
     lo: np.ndarray | None = None,
     hi: np.ndarray | None = None,
+    path_sensors: C.SwarmSensors | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Feasible targets for the desired configuration: the target configuration keeps the
     soft limits and the straight synchronised moves keep the hard ones.  -> (targets, yaws).
@@ -538,15 +551,16 @@ def feasible_targets(
     ``repair="project"``: also try the least-squares projection of ``desired`` onto the
     distance limits (:func:`project_configuration`) and the halving of the moves towards it,
     and keep, of all the feasible candidates, the one nearest to ``desired``."""
+    ps = path_sensors
     if repair == "halve":
-        return _halve_targets(p, desired, yaw, limits, sensors, obstacles, face, max_halvings)
+        return _halve_targets(p, desired, yaw, limits, sensors, obstacles, face, max_halvings, ps)
     if repair != "project":
         raise ValueError(f"unknown repair {repair!r} (project or halve)")
-    ok = _feasible_fn(p, yaw, limits, sensors, obstacles, face)
+    ok = _feasible_fn(p, yaw, limits, sensors, obstacles, face, ps)
     y = ok(desired)
     if y is not None:
         return np.array(desired, float), y
-    cands = [_halve_targets(p, desired, yaw, limits, sensors, obstacles, face, max_halvings)]
+    cands = [_halve_targets(p, desired, yaw, limits, sensors, obstacles, face, max_halvings, ps)]
     fov = _forward_fov_tan(sensors, limits, math.radians(1.0)) if face else None
     proj = project_configuration(desired, limits, lo, hi, p_from=p, fov_tan=fov)
     if proj is not None:
@@ -554,7 +568,8 @@ def feasible_targets(
         if y is not None:
             cands.append((proj, y))
         else:
-            tgt, y = _halve_targets(p, proj, yaw, limits, sensors, obstacles, face, max_halvings)
+            tgt, y = _halve_targets(p, proj, yaw, limits, sensors, obstacles, face, max_halvings,
+                                    ps)  # fmt: skip
             cands.append((tgt, y))
     err = [float(((t - desired) ** 2).sum()) for t, _ in cands]
     return cands[int(np.argmin(err))]
@@ -567,10 +582,13 @@ def _feasible_fn(
     sensors: C.SwarmSensors | None,
     obstacles: Sequence[C.Obstacle],
     face: bool,
+    path_sensors: C.SwarmSensors | None = None,
 ) -> Callable[[np.ndarray], np.ndarray | None]:
     def ok(tgt: np.ndarray) -> np.ndarray | None:
         y = face_neighbours_yaw(tgt, yaw) if face else yaw
-        if bool(_config_ok(tgt, y, limits, sensors, obstacles)) and _path_hard_ok(p, tgt, limits):
+        if bool(_config_ok(tgt, y, limits, sensors, obstacles)) and _path_hard_ok(
+            p, tgt, limits, path_sensors=path_sensors
+        ):
             return y
         return None
 
@@ -586,13 +604,16 @@ def _halve_targets(
     obstacles: Sequence[C.Obstacle] = (),
     face: bool = True,
     max_halvings: int = 5,
+    path_sensors: C.SwarmSensors | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     n = len(p)
     lam = np.ones(n)
     for _ in range(max_halvings + 1):
         tgt = p + lam[:, None] * (desired - p)
         y = face_neighbours_yaw(tgt, yaw) if face else yaw
-        if bool(_config_ok(tgt, y, limits, sensors, obstacles)) and _path_hard_ok(p, tgt, limits):
+        if bool(_config_ok(tgt, y, limits, sensors, obstacles)) and _path_hard_ok(
+            p, tgt, limits, path_sensors=path_sensors
+        ):
             return tgt, y
         # which vehicles take part in a violation: too close / too far pairs, or every mover
         d = C.pairwise_distances(tgt)
@@ -755,6 +776,7 @@ def tangible_fss(
             params.repair,
             lo,
             hi,
+            sensors if params.path_links else None,
         )
         if mover is not None:
             mv = mover(st, tgt, ytgt)

@@ -95,7 +95,14 @@ def test_view_yaws_tracks_when_no_single_yaw_holds_the_path():
         for j in (1, 2):
             assert C.fov_margin(paths[s, 0], vy.profile[s, 0], CAM, paths[s, j]) >= 0
     turned = vy.profile[-1, 0] - vy.profile[0, 0]
-    assert abs(turned - math.pi / 2) < math.radians(15)
+    # the pair (+-20 deg around its centre) may sit up to 41.5 - 20 - 10 = 11.5 deg off the axis
+    # with the 10 deg margin: from 0 deg the profile lags by up to 2 x 11.5 deg of the 90 deg
+    assert math.radians(90 - 2 * 11.5 - 2) <= turned <= math.radians(90 + 2)
+    # each step at most max_track_rad / (S - 1): 90 deg over the move by default
+    assert np.abs(np.diff(vy.profile[:, 0])).max() <= math.radians(90) / (S - 1) + 1e-9
+    slow = C.view_yaws(paths, np.zeros(3), SENS, max_track_rad=math.radians(40))
+    assert slow.profile[-1, 0] - slow.profile[0, 0] <= math.radians(40) + 1e-9
+    assert slow.margin[0, 1:].min() < 0  # too slow to keep both in view: reported
     # the largest rate per unit path is at least the mean rate, the total turn
     assert C.profile_rate(vy.profile[:, :1]) >= abs(turned) - 1e-9
     assert abs(C.profile_rate(np.array([[0.0], [0.1], [0.3]])) - 0.4) < 1e-12
@@ -130,3 +137,20 @@ def test_interval_mask_and_visibility_figures_split_and_causes():
     lost = out["visibility_lost"]
     assert lost == {"range": 2 / 20, "geometry": 2 / 20, "yaw": 4 / 20}
     assert out["visibility_pairs"]["1-2"] == 16 / 20  # only the yaw samples break it
+
+
+def test_links_possible_and_the_planner_path_check():
+    from gcs.planners import fss
+
+    # A and B swap sides 1 m apart in height: both ends see each other (1 m at 2 m: 26.6 deg
+    # < 29.5 deg), mid-move they pass 0.3 m apart horizontally: no yaw sees the other
+    p0 = np.array([[0.0, 0.15, -1.0], [2.0, -0.15, -2.0], [1.0, 2.0, -1.5]])
+    p1 = np.array([[2.0, 0.15, -1.0], [0.0, -0.15, -2.0], [1.0, 2.0, -1.5]])
+    assert C.links_possible(p0[None], SENS) and C.links_possible(p1[None], SENS)
+    s = np.linspace(0, 1, 5)[:, None, None]
+    assert not C.links_possible(p0[None] + s * (p1 - p0)[None], SENS)
+    assert C.links_possible(np.repeat(p0[None], 3, 0), SENS, topology="connected")
+    lim = C.LocalizationLimits(2.5, 2.8, 0.0, 0.6, 0.9)
+    assert fss._path_hard_ok(p0, p1, lim)  # the distances alone allow the move
+    assert not fss._path_hard_ok(p0, p1, lim, path_sensors=SENS)
+    assert fss._path_hard_ok(p0, p0 + np.array([0.3, 0.0, 0.0]), lim, path_sensors=SENS)
