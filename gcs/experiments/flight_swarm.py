@@ -67,12 +67,16 @@ class SwarmFlightOptions:
     view_margin_deg: float = 10.0  # a yaw keeping every neighbour this far inside the FOV is
     #                                 good enough: among those the smallest turn
     yaw_rate_share: float = 0.6  # a tracked yaw profile turns at most at this share of 45 deg/s
+    yaw_extra_max_s: float = 6.0  # ... lengthening a move by at most this [s]
     turn_min_s: float = 0.05  # turns shorter than this happen during the move [s]
     turn_settle_s: float = 0.3  # wait after a turn before moving [s]
     # the planner's feasibility check sees the cameras narrowed by this per side [deg] (relative
     # position and yaw errors of the flight; the planner adds 1 deg in its projection); None:
     # the planner gets no cameras (the FOV not checked, the flights before 2026-12-12 15:40)
     plan_fov_margin_deg: float | None = 3.0
+    # ... and requires the links possible at intermediate points of the moves
+    # (TangibleParams.path_links: a pair crossing in height beyond the vertical FOV mid-move)
+    plan_path_links: bool = True
 
 
 def truth_now(run: Any, sysids: list[int]) -> np.ndarray:
@@ -325,7 +329,7 @@ class SwarmPilot:
             prev = self.yaw if self.yaw is not None else self.yaw0
             if self.view_sensors is not None:
                 profile, T_yaw = self.view_profile(start, targets)
-                T = max(T, T_yaw)
+                T = max(T, min(T_yaw, T + self.opt.yaw_extra_max_s))
                 yaw_cmd = profile[0]
             else:
                 yaw_cmd = self._face(targets)
@@ -503,6 +507,7 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
         ),
         lo_m=prm.box_min_m, hi_m=prm.box_max_m, dt_s=prm.motion.dt_s, rel_noise=prm.rel_noise,
         face_neighbours=prm.face_neighbours,
+        path_links=opt.plan_fov_margin_deg is not None and opt.plan_path_links,
     )  # fmt: skip
     face = tp.face_neighbours
     limits = runner.limits_of(prm.localization)
