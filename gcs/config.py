@@ -307,6 +307,14 @@ class OnboardConfig(_Model):
     confirm_frames: int = Field(
         3, ge=1, description="Consecutive detections before a pattern is used (Sect. 3.1)."
     )
+    level_trim_s: float = Field(
+        0.5,
+        ge=0,
+        le=10,
+        description="Ground level calibration before take-off [s]: the mean IMU roll/pitch "
+        "over this time, on the ground at minimum thrust, is the attitude bias removed from "
+        "every later sample (0 = off; docs/ONBOARD.md).",
+    )
     log_dir: OutputPath = Field(Path("logs"), description="Folder for .tlog and CSV logs.")
     param_encoding: Literal["cast", "bytewise"] = Field(
         "cast", description="Integer parameter encoding announced to the ground (PARAMETERS.md)."

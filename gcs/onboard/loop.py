@@ -27,6 +27,7 @@ which the yaw hold keeps fixed (documented choice).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -58,6 +59,10 @@ NEIGHBOUR_VELOCITY = True
 """Default of ``OnboardLoop(neighbour_velocity=…)``: a moving pattern target's derivative term
 uses the neighbour's estimated velocity (:class:`NeighbourVelocity`)."""
 
+LEVEL_TRIM_MAX_RAD = math.radians(5.0)
+"""A ground level calibration reading more than this (roll or pitch) is rejected (the vehicle is
+not standing level, or moved): no trim, and a STATUSTEXT says so."""
+
 Detector = Callable[[np.ndarray], list[Detection]]
 TruthFn = Callable[[], dict[str, float] | None]
 
@@ -73,14 +78,17 @@ class NeighbourVelocity:
     the neighbour's position in frame O, ``q = p + r`` (odometry position plus the estimated
     relative position, updated at each used detection), with a critically damped alpha-beta
     filter of bandwidth ``bandwidth_rad_s`` (second-order roll-off, so the vision noise is not
-    differentiated into the setpoints: ~1 cm of vision noise at 30 Hz gives ~5 mm/s).
-    Documented choice: bandwidth 3 rad/s, valid ``settle_s`` after (re)start, reset after a
-    gap of ``max_gap_s`` without detections, speed clamped to ``max_speed_m_s``.
+    differentiated into the setpoints: ~1 cm of vision noise at 30 Hz gives ~5-7 mm/s).
+    Documented choice (docs/ONBOARD.md): bandwidth 4 rad/s (3 rad/s until 2026-12-12: in
+    process 4 lowers the 3-in-line followers' and the pair follower's errors; 5 and 8 did not
+    help, a third-order filter with acceleration feed-forward made them worse), valid
+    ``settle_s`` after (re)start, reset after a gap of ``max_gap_s`` without detections, speed
+    clamped to ``max_speed_m_s``.
     """
 
     def __init__(
         self,
-        bandwidth_rad_s: float = 3.0,
+        bandwidth_rad_s: float = 4.0,
         settle_s: float = 1.0,
         max_gap_s: float = 0.3,
         max_speed_m_s: float = 2.0,
@@ -185,6 +193,14 @@ class OnboardLoop:
         use_nv = NEIGHBOUR_VELOCITY if neighbour_velocity is None else neighbour_velocity
         self.nv: NeighbourVelocity | None = NeighbourVelocity() if use_nv else None
         self.fs = Failsafe(cfg.failsafe, start=start_mode, start_time_s=clock.now())
+        # ground level calibration (LEVEL_TRIM): only for a start on the ground
+        self._trim_s = cfg.onboard.level_trim_s if start_mode == Mode.TAKEOFF else 0.0
+        self._trim_t0: float | None = None
+        self._trim_start: float | None = None
+        self._trim_sum = np.zeros(2)
+        self._trim_n = 0
+        self.level_trim_rad: tuple[float, float] | None = None if self._trim_s > 0 else (0.0, 0.0)
+        """(roll, pitch) bias removed from the IMU attitude [rad]; None while calibrating."""
         self._last_tel_t: float | None = None
         self._yaw_hold: float | None = None
         self._mode_yaw: float | None = None
@@ -213,6 +229,8 @@ class OnboardLoop:
         tel = self.board.telemetry()
         est = self.est
         items: list[tuple[float, int, Callable[[], object]]] = []
+        if tel is not None and tel.roll_rad is not None and tel.pitch_rad is not None:
+            tel = self._level_trim(tel)
         if tel is not None and tel.time_s != self._last_tel_t:
             self._last_tel_t = tel.time_s
             if tel.roll_rad is not None and tel.pitch_rad is not None:
@@ -244,6 +262,48 @@ class OnboardLoop:
         for _t, _k, fn in items:
             fn()
         return tel, used[0]
+
+    def _level_trim(self, tel: BoardTelemetry) -> BoardTelemetry:
+        """The ground level calibration (docs/ONBOARD.md, "Level trim"): for ``level_trim_s``
+        after the first telemetry the vehicle stays on the ground at minimum thrust and the
+        mean roll/pitch it reports is taken as the IMU's attitude bias (the ground is taken as
+        level, as for an accelerometer level calibration); every sample is then returned with
+        that bias removed.  The detections are de-rotated by these angles (eq. 7): a pitch
+        bias b puts a pattern 2.5 m ahead 2.5 b too high or low, which the vision target then
+        holds (the 3-in-line followers' 3-6 cm height offsets over MAVLink)."""
+        assert tel.roll_rad is not None and tel.pitch_rad is not None
+        if self.level_trim_rad is None:
+            if self._trim_t0 is None:
+                self._trim_t0 = tel.time_s
+            if tel.time_s != self._last_tel_t:
+                self._trim_sum += (tel.roll_rad, tel.pitch_rad)
+                self._trim_n += 1
+            if tel.time_s - self._trim_t0 < self._trim_s:
+                return tel
+            self._finish_trim()
+        assert self.level_trim_rad is not None
+        br, bp = self.level_trim_rad
+        if br == 0.0 and bp == 0.0:
+            return tel
+        return dataclasses.replace(tel, roll_rad=tel.roll_rad - br, pitch_rad=tel.pitch_rad - bp)
+
+    def _finish_trim(self) -> None:
+        bias = self._trim_sum / max(self._trim_n, 1)
+        if self._trim_n < 3 or float(np.max(np.abs(bias))) > LEVEL_TRIM_MAX_RAD:
+            msg = (
+                f"level trim rejected ({self._trim_n} samples, roll {math.degrees(bias[0]):.2f}"
+                f" deg, pitch {math.degrees(bias[1]):.2f} deg): no trim"
+            )
+            bias = np.zeros(2)
+        else:
+            msg = (
+                f"level trim: roll {math.degrees(bias[0]):.2f} deg, pitch "
+                f"{math.degrees(bias[1]):.2f} deg from {self._trim_n} samples"
+            )
+        self.level_trim_rad = (float(bias[0]), float(bias[1]))
+        log.info(msg)
+        if self.relay is not None:
+            self.relay.statustext(msg)
 
     def _poll_ground(self) -> None:
         """Ground messages: target changes, land command."""
@@ -332,6 +392,11 @@ class OnboardLoop:
         t = self.clock.now()
         self._last_step_t = t
         self.steps += 1
+        if self.level_trim_rad is None:
+            if self._trim_start is None:
+                self._trim_start = t
+            elif t - self._trim_start > self._trim_s + 1.0:
+                self._finish_trim()  # no attitude telemetry came: take off untrimmed
         self._poll_ground()
         tel, used = self._ingest(t_frame, dets)
         est = self.est.estimate(t)
@@ -366,11 +431,16 @@ class OnboardLoop:
             pass
         elif mode == Mode.LANDED:
             sp = AttitudeSetpoint(0.0, 0.0, 0.0, 0.0)
+        elif mode == Mode.TAKEOFF and self.level_trim_rad is None:
+            # level calibration on the ground (_level_trim): motors at minimum thrust
+            sp = AttitudeSetpoint(0.0, 0.0, 0.0, self.cfg.controller.thrust_min)
         else:
             ref = self._reference_for_mode(mode, t, est)
             if self.nv is not None and isinstance(tgt, PatternHold) and tgt.moving:
                 if used is not None and est.rel_valid:
-                    self.nv.update(t, est.pos_m + est.rel_m)
+                    # q = p + r with r predicted from the frame by r' = -v: the neighbour's
+                    # position at the frame's time, so it is stamped with that time
+                    self.nv.update(t - est.since_detection_s, est.pos_m + est.rel_m)
                 v_n = self.nv.velocity(t) if mode == Mode.TRACK else None
                 if v_n is not None:  # eq. (9): de/dt = v_neighbour - v (NeighbourVelocity)
                     ff = odom_to_imu(v_n, est.yaw_rad)
