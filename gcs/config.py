@@ -242,6 +242,19 @@ class FailsafeConfig(_Model):
     setpoint_timeout_s: float = Field(
         0.5, gt=0, description="Board side: no setpoint this long → hover, then land [s]."
     )
+    takeoff_guard_s: float = Field(
+        2.0,
+        ge=0,
+        description="Take-off guard: the height estimate above sonar_min_range_m this long "
+        "without a valid sonar sample means it is wrong: re-anchor it on the ground and climb "
+        "again (0 = off; docs/ONBOARD.md) [s].",
+    )
+    takeoff_guard_retries: int = Field(
+        2, ge=0, description="Take-off guard re-anchors before the vehicle lands instead."
+    )
+    sonar_min_range_m: float = Field(
+        0.3, ge=0, description="The altitude sensor's minimum range (PX4Flow sonar: 0.3 m) [m]."
+    )
     max_tilt_deg: float = Field(35.0, gt=0, le=90.0)
     max_altitude_m: float = Field(10.0, gt=0)
     geofence_radius_m: float = Field(

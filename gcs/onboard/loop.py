@@ -59,6 +59,10 @@ NEIGHBOUR_VELOCITY = True
 """Default of ``OnboardLoop(neighbour_velocity=…)``: a moving pattern target's derivative term
 uses the neighbour's estimated velocity (:class:`NeighbourVelocity`)."""
 
+TAKEOFF_GUARD_MARGIN_M = 0.1
+"""The take-off guard counts only while the height estimate is this far above the sonar's
+minimum range (sonar noise and the range edge do not trigger it)."""
+
 LEVEL_TRIM_MAX_RAD = math.radians(5.0)
 """A ground level calibration reading more than this (roll or pitch) is rejected (the vehicle is
 not standing level, or moved): no trim, and a STATUSTEXT says so."""
@@ -209,6 +213,11 @@ class OnboardLoop:
         self._land_t0 = 0.0
         self._takeoff_ref: OdometryHover | None = None
         self._takeoff_t0 = 0.0
+        self._last_alt_t: float | None = None  # the last valid altitude (sonar) sample
+        self._above_since: float | None = None  # take-off guard (_takeoff_guard)
+        self._tel_alt = False  # the board has reported an altitude
+        self.takeoff_guard_events: list[tuple[float, str]] = []
+        """(time, text) of every take-off guard action (also logged and sent as STATUSTEXT)."""
         self._last_step_t = -math.inf
         self._n_trans = 0
         self._n_ground = 0
@@ -242,9 +251,13 @@ class OnboardLoop:
             if tel.altitude_m is not None and self.flow is None:
                 alt, ta = tel.altitude_m, tel.time_s
                 items.append((ta, 2, lambda: est.add_altitude(ta, alt)))
+                self._last_alt_t = ta
+                self._tel_alt = True
         if self.flow is not None:
             for s in self.flow.poll():
                 items.append((s.time_s, 3, lambda s=s: est.add_flow(s)))
+                if s.ground_distance_m is not None and s.ground_distance_m > 0:
+                    self._last_alt_t = s.time_s
                 self.last_flow = s
             if self.relay is not None:
                 for buf in self.flow.raw:
@@ -304,6 +317,64 @@ class OnboardLoop:
         log.info(msg)
         if self.relay is not None:
             self.relay.statustext(msg)
+
+    def _takeoff_guard(self, t: float, est) -> bool:
+        """The take-off guard (docs/ONBOARD.md, "Take-off guard"); True if it acted.
+
+        On the ground a vehicle gets no usable flow (quality 0) and no sonar sample (below the
+        sonar's minimum range), so in TAKEOFF the height estimate climbs on the thrust model
+        alone until the vehicle rises above that range and the first sample corrects it.  An
+        estimate that stays above ``sonar_min_range_m`` (+ 0.1 m) for ``takeoff_guard_s`` with
+        no valid sample is therefore wrong: the vehicle is below the range, i.e. on or near
+        the ground (the ``--clock sim`` CI failure: the estimate at 1 m, the vehicle back on the
+        ground, never out of TAKEOFF).  Documented choice: re-anchor the height estimate on the
+        ground (height 0, vertical speed 0) and restart the take-off climb from there; after
+        ``takeoff_guard_retries`` re-anchors the take-off is given up: LAND (latched; the
+        re-anchored estimate lets it reach LANDED at once)."""
+        c = self.cfg.failsafe
+        if (
+            c.takeoff_guard_s <= 0
+            or self.fs.mode != Mode.TAKEOFF
+            or self.level_trim_rad is None
+            or (self.flow is None and not self._tel_alt)  # no altitude sensor: cannot tell
+        ):
+            self._above_since = None
+            return False
+        h = -float(est.pos_m[2])
+        if h <= c.sonar_min_range_m + TAKEOFF_GUARD_MARGIN_M:
+            self._above_since = None
+            return False
+        if self._above_since is None:
+            self._above_since = t
+        since = (
+            self._above_since
+            if self._last_alt_t is None
+            else max(self._above_since, self._last_alt_t)
+        )
+        if t - since <= c.takeoff_guard_s:
+            return False
+        n = len(self.takeoff_guard_events) + 1
+        give_up = n > c.takeoff_guard_retries
+        text = (
+            f"take-off guard: height estimate {h:.2f} m > sonar range {c.sonar_min_range_m:g} m "
+            f"with no sonar sample for {t - since:.1f} s: re-anchored on the ground"
+            + (", landing" if give_up else f", climbing again ({n}/{c.takeoff_guard_retries})")
+        )
+        log.warning("t=%.2fs %s", t, text)
+        self.takeoff_guard_events.append((t, text))
+        if self.relay is not None:
+            self.relay.statustext(text)
+        # re-anchor: height 0, vertical speed 0 (copy-on-write, as reset_position does)
+        x = self.est.x.copy()
+        x[2] = 0.0
+        x[5] = 0.0
+        self.est.x = x
+        self._above_since = None
+        self._takeoff_ref = None  # the ramp restarts from the re-anchored estimate
+        self.ctl.reset()
+        if give_up:
+            self.fs.force(t, Mode.LAND, "take-off guard: no sonar sample after re-anchoring")
+        return True
 
     def _poll_ground(self) -> None:
         """Ground messages: target changes, land command."""
@@ -400,6 +471,8 @@ class OnboardLoop:
         self._poll_ground()
         tel, used = self._ingest(t_frame, dets)
         est = self.est.estimate(t)
+        if self._takeoff_guard(t, est):
+            est = self.est.estimate(t)
         tgt = self.targets.target
         height = -est.pos_m[2] if est.alt_valid else (tel.altitude_m if tel else None)
         takeoff_done = height is not None and height >= self.cfg.onboard.takeoff_height_m - 0.15
