@@ -25,8 +25,9 @@ are rendered in worker processes (multiprocessing ``spawn`` context, started and
 before the ports open): the simulator thread only copies the snapshot into a job, and picks
 up finished frames from shared-memory slots (two per worker) in its select loop, so physics
 and telemetry never wait for rendering.  When every slot is busy, due exposures wait in a short
-per-camera queue and are rendered in order, one at a time per camera (frames reach a client in
-exposure order); an exposure is skipped (counted in ``frames_skipped``) only once it is older
+per-camera queue and are dispatched oldest first (a camera's exposures may render on both
+workers at once; a frame that finishes after a newer one of its camera was delivered is
+dropped and counted as skipped, so clients get frames in exposure order); an exposure is skipped (counted in ``frames_skipped``) only once it is older
 than ``MAX_EXPOSURE_AGE_PERIODS`` frame periods when a slot frees up.  So a render worker
 descheduled for a few tens of milliseconds delivers its backlog a little late instead of
 losing frames, while under sustained overload the latency stays bounded and each camera keeps
@@ -555,6 +556,7 @@ class CameraStreams:
         self._next_t = np.zeros(n)
         self._pending: list[list[_Exposure]] = [[] for _ in range(n)]  # oldest first
         self._inflight = np.zeros(n, dtype=np.int64)
+        self._last_k = [-1] * n  # exposure index of each camera's last delivered frame
         self._served = [-1] * n  # dispatch counter at each camera's last dispatch
         self._dispatches = 0
         self.frames_sent = 0
@@ -716,11 +718,7 @@ class CameraStreams:
                 q.pop(0)
                 self.frames_skipped += 1
         while pool.free_slots():
-            waiting = [
-                (self._served[i], i)
-                for i, q in enumerate(self._pending)
-                if q and self._inflight[i] == 0  # one frame per camera at a time: in order
-            ]
+            waiting = [(self._served[i], i) for i, q in enumerate(self._pending) if q]
             if not waiting:
                 break
             _, i = min(waiting)  # the camera served least recently first
@@ -739,9 +737,13 @@ class CameraStreams:
     def _collect(self) -> None:
         assert self.pool is not None
         cpu0 = self.pool.render_cpu_s
-        for (_w, _slot, i, t, _k), img in self.pool.results():
+        for (_w, _slot, i, t, k), img in self.pool.results():
             self._inflight[i] -= 1
             self.frames_rendered += 1
+            if k <= self._last_k[i]:  # a newer exposure of this camera overtook it
+                self.frames_skipped += 1
+                continue
+            self._last_k[i] = k
             self._deliver(i, t, img)  # (sent from the slot; only unsent rest copied)
         self.pool.release()
         self.render_cpu_s += self.pool.render_cpu_s - cpu0

@@ -14,7 +14,11 @@ from gcs.sim_vehicle.world import World
 
 
 class _Sock:
+    def __init__(self) -> None:
+        self.times: list[float] = []  # exposure times of the frames sent
+
     def sendmsg(self, parts):
+        self.times.append(cs.HEADER.unpack(bytes(parts[0]))[2])
         return sum(len(p) for p in parts)
 
     def recv(self, n):
@@ -34,6 +38,7 @@ class _Pool:
         self.jobs: list[tuple] = []  # in flight: (w, slot, i, t, k)
         self.submitted: list[tuple[int, int]] = []  # (camera, exposure k)
         self.blocked = False
+        self.reverse = False  # finish the jobs in flight newest first
         self.render_cpu_s = 0.0
         self.alive = True
         self.errors = 0
@@ -52,6 +57,8 @@ class _Pool:
         if self.blocked:
             return []
         done, self.jobs = self.jobs, []
+        if self.reverse:
+            done.reverse()
         return [(j, np.zeros((480, 640), np.uint8)) for j in done]
 
     def release(self) -> None:
@@ -91,6 +98,20 @@ def test_a_short_stall_costs_latency_not_frames():
             assert ks == sorted(ks) and len(ks) == len(set(ks))  # in exposure order
             assert ks == list(range(ks[0], ks[0] + len(ks)))  # none missing
             assert len(ks) >= 59
+    finally:
+        s.close()
+
+
+def test_a_frame_overtaken_by_a_newer_one_of_its_camera_is_not_sent():
+    w, s = _streams(1)
+    try:
+        s.pool.reverse = True
+        # frames finish only every 70 ms: two exposures of the camera render at once
+        _run(w, s, 2.0, blocked=lambda t: (t % 0.07) > 0.01)
+        times = s.clients[0].sock.times
+        assert times == sorted(times) and len(set(times)) == len(times)
+        assert s.frames_skipped > 0 and s.frames_sent == len(times)
+        assert s.frames_rendered > s.frames_sent  # some rendered frames were overtaken
     finally:
         s.close()
 
