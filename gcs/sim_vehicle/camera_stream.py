@@ -33,8 +33,15 @@ descheduled for a few tens of milliseconds delivers its backlog a little late in
 losing frames, while under sustained overload the latency stays bounded and each camera keeps
 its newest exposures (before, a camera kept only its newest due exposure: any delay longer than
 the time to the next exposure skipped a frame).  The camera served least recently goes first,
-so an overloaded machine lowers every camera's rate evenly.  Workers run
-at a lower priority (``WORKER_NICE``) than the simulator thread.  With ``render_workers=0`` frames are
+so an overloaded machine lowers every camera's rate evenly.  Each worker runs in a session
+of its own (``os.setsid``): with Linux's session autogroups (on here and on most desktops and
+CI machines) the CPU is shared between *sessions* first, so workers inside the simulator's
+session split that one share with physics and telemetry, while every onboard process (the
+launcher starts each in its own session) had a full share — in a 10-process run the
+simulator's ~0.9 core of physics + rendering competed as one process against each 0.06-core
+onboard, and the cameras lost frames whenever the onboards and other jobs woke together.  In
+their own sessions the workers get a share each, like any other process, and the simulator
+thread keeps its own share (what ``WORKER_NICE`` inside the session was for).  With ``render_workers=0`` frames are
 rendered inline in the simulator thread, every due exposure, at the cost of the physics rate.
 
 Determinism.  A frame's pixels are a pure function of (world seed, sysid, exposure index k,
@@ -109,9 +116,9 @@ MAX_EXPOSURE_AGE_PERIODS = 1.6
 frame periods of its camera (simulated time): 53 ms at 30 fps — a burst of descheduling up to
 about that long costs latency, not frames, and no frame is delivered staler than that."""
 WORKER_NICE = 5
-"""Render workers run this much nicer than the simulator thread, so that physics and telemetry
-keep their share of the CPU when rendering cannot keep up (with Linux's session autogroups,
-nice values only divide the simulator's own share; other jobs are not affected)."""
+"""Render workers run this much nicer than the simulator thread where they share its session
+(``os.setsid`` refused, or no autogroups), so that physics and telemetry keep their share of
+the CPU when rendering cannot keep up (module docstring, scheduling)."""
 
 
 def default_render_workers() -> int:
@@ -342,10 +349,17 @@ class CameraRig:
 # ------------------------------------------------------------------------------ render workers
 
 
-def _worker_main(conn, rig: CameraRig, frames, slot_bytes: int) -> None:
-    """Render worker: ``(job_id, slot, i, pos, att, k, occlusion)`` in, frame in the slot out."""
-    with contextlib.suppress(OSError):
-        os.nice(WORKER_NICE)
+def _worker_main(conn, rig: CameraRig, frames, slot_bytes: int, own_session: bool = False) -> None:
+    """Render worker: ``(job_id, slot, i, pos, att, k, occlusion)`` in, frame in the slot out.
+    ``own_session``: the worker is a process of its own (RenderPool) and moves to a session of
+    its own (module docstring, scheduling); else, or if refused, it runs ``WORKER_NICE`` nicer."""
+    try:
+        if not own_session:
+            raise OSError
+        os.setsid()
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.nice(WORKER_NICE)
     buf = np.frombuffer(frames, dtype=np.uint8)
     try:
         for i in range(rig.n):  # warm up: JIT cache, undistortion maps
@@ -400,7 +414,7 @@ class RenderPool:
             for w in range(workers):
                 parent, child = ctx.Pipe(duplex=True)
                 p = ctx.Process(
-                    target=_worker_main, args=(child, rig, self._frames, self.slot_bytes),
+                    target=_worker_main, args=(child, rig, self._frames, self.slot_bytes, True),
                     name=f"gcs-sim-render-{w}", daemon=True,
                 )  # fmt: skip
                 p.start()
