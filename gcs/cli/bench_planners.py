@@ -1,7 +1,8 @@
 """``gcs bench planners``: the planners' targets of issues 8 and 9 on the example scenarios.
 
 Coverage (paper-sized: 3 MAVs, 7 m x 6 m, 10 cm grid) plan time, violations, collisions;
-tangible vs basic FSS; formation initial plan / MPC step times and flight figures; standard
+tangible vs basic FSS (the scenario seed, and the fraction of seeds 0..N-1 within 10 %);
+formation initial plan / MPC step times and flight figures; standard
 FSS on sphere / Rastrigin / Rosenbrock.  Timings are wall-clock on this machine; set
 OMP_NUM_THREADS=1 on a shared machine (BLAS threads slow the small SLSQP problems down).
 """
@@ -49,12 +50,45 @@ def _fss_functions(iterations: int, runs: int) -> list[dict[str, Any]]:
     return rows
 
 
+def _fss_seeds(scenario: Path, seeds: int) -> dict[str, Any]:
+    """The per-run cost target over scenario seeds 0..seeds-1: tangible vs basic FSS, each run
+    with the scenario's parameters (the same for both) and that seed."""
+    import numpy as np
+
+    from gcs.config import load_scenario
+    from gcs.planners import runner
+
+    cfg = load_scenario(scenario)
+    ratios, tang, basic, viol = [], [], [], 0
+    for s in range(seeds):
+        r = runner.run_fss(cfg.model_copy(update={"seed": s}))
+        ratios.append(r["tangible_over_basic"])
+        tang.append(r["best_cost"])
+        basic.append(r["basic_best_cost_same_iterations"])
+        viol += r["constraint_violations"] + r["collisions"]
+    ratio = np.array(ratios)
+    # the map's global basin (fss_paper: 0.1429 at (0, 0, -4) m; the other basin is 0.1673)
+    glob = 1.05 * min(min(tang), min(basic))
+    return {
+        "seeds": seeds,
+        "within_10_percent_fraction": float(np.mean(ratio <= 1.10)),
+        "ratio_median": float(np.median(ratio)),
+        "ratio_max": float(ratio.max()),
+        "tangible_global_basin_runs": int(np.sum(np.array(tang) <= glob)),
+        "basic_global_basin_runs": int(np.sum(np.array(basic) <= glob)),
+        "violations_and_collisions": int(viol),
+    }
+
+
 def register(app: typer.Typer) -> None:
     @app.command("planners")
     def planners(
         json_out: bool = typer.Option(False, "--json", help="JSON on stdout."),
         quick: bool = typer.Option(False, "--quick", help="Fewer FSS benchmark iterations."),
         scenarios: Path = typer.Option(SCEN, "--scenarios", help="Folder of the scenarios."),
+        fss_seeds: int = typer.Option(
+            -1, "--fss-seeds", help="Seeds of the per-run FSS target (default 20, 8 --quick)."
+        ),
     ) -> None:
         """Coverage, FSS and formation planners against the targets of issues 8 and 9."""
         from gcs.config import load_scenario
@@ -86,6 +120,9 @@ def register(app: typer.Typer) -> None:
                 "collisions",
             )
         }
+        n_seeds = (8 if quick else 20) if fss_seeds < 0 else fss_seeds
+        if n_seeds > 0:
+            out["fss_seeds"] = _fss_seeds(scenarios / "fss_paper.toml", n_seeds)
         for shape in SHAPES:
             r = runner.run_formation(load_scenario(scenarios / f"formation_{shape}.toml"))
             out[f"formation_{shape}"] = {
@@ -114,6 +151,10 @@ def register(app: typer.Typer) -> None:
             "fss_inner_and_hard_range_kept": out["fss"]["inner_zone_violations"] == 0
             and out["fss"]["hard_range_violations"] == 0,
         }
+        if "fss_seeds" in out:  # issue 9 asks it per run: >= 95 % of the seeds within 10 %
+            tg["fss_seeds_within_10pct_ge_95pct"] = (
+                out["fss_seeds"]["within_10_percent_fraction"] >= 0.95
+            )
         for shape in SHAPES:
             fr = out[f"formation_{shape}"]
             # every initial plan: the first leg's and each later leg's (turnarounds)
@@ -131,7 +172,8 @@ def register(app: typer.Typer) -> None:
             return
         from rich.table import Table
 
-        for key in ("coverage", "fss", *(f"formation_{s}" for s in SHAPES)):
+        keys = ("coverage", "fss", "fss_seeds", *(f"formation_{s}" for s in SHAPES))
+        for key in (k for k in keys if k in out):
             t = Table(title=key, show_header=False)
             for k, v in out[key].items():
                 t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))

@@ -919,17 +919,24 @@ def write_comparison(
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     it = np.arange(1, len(tangible.min_per_iteration) + 1)
     label = getattr(tangible, "label", "tangible FSS (MAV model)")
-    ax.plot(it, tangible.min_per_iteration, "o-", ms=3, label=label)
+    ln = ax.plot(it, tangible.min_per_iteration, "o-", ms=3, lw=1, alpha=0.6, label=label)
     ib = np.arange(1, len(basic.min_per_iteration) + 1)
-    ax.plot(ib, basic.min_per_iteration, "s--", ms=3, label="basic FSS (dimensionless)")
+    lb = ax.plot(ib, basic.min_per_iteration, "s--", ms=3, lw=1, alpha=0.6,
+                 label="basic FSS (dimensionless)")  # fmt: skip
+    # the best so far (what the cost target compares): with large early steps the lowest cost
+    # of each iteration jumps, the best-so-far curves show the progress
+    ax.plot(it, tangible.best_per_iteration, "-", lw=2.2, color=ln[0].get_color(),
+            label="tangible, best so far")  # fmt: skip
+    ax.plot(ib, basic.best_per_iteration, "-", lw=2.2, color=lb[0].get_color(),
+            label="basic, best so far")  # fmt: skip
     ax.set_xlabel("iteration")
-    ax.set_ylabel("lowest cost (13) measured in the iteration")
+    ax.set_ylabel("cost (13): lowest in the iteration, best so far")
     ax.set_title(title or "Cost progress (cf. paper Fig. 26)")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     tr = tangible.trajectory
     for i in range(tr.shape[1]):
-        ax2.plot(tr[:, i, 1], tr[:, i, 0], lw=1, label=f"MAV {i + 1}")
+        ax2.plot(tr[:, i, 1], tr[:, i, 0], lw=0.7, alpha=0.7, label=f"MAV {i + 1}")
         ax2.plot(tr[0, i, 1], tr[0, i, 0], "k^", ms=5)
         ax2.plot(tr[-1, i, 1], tr[-1, i, 0], "ko", ms=5)
     ax2.set_xlabel("east [m]")

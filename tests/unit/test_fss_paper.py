@@ -1,0 +1,70 @@
+"""The fss_paper scenario's FSS parameters (issue 9 cost target, docs/BENCHMARKS.md "fss_paper
+seeds"): the basic-FSS reference gets exactly the tangible FSS's parameters, and with them it
+finds the map's global basin reliably (the tangible runs are too slow for a unit test; the
+bench and the seed table measure them)."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from gcs.config import load_scenario
+from gcs.planners import fss, runner
+from gcs.planners.fields import SignalField, Transmitter
+
+SCEN = Path(__file__).resolve().parents[2] / "hil_configs" / "scenarios" / "fss_paper.toml"
+
+
+def _setup():
+    cfg = load_scenario(SCEN)
+    prm = cfg.planner.typed_params()
+    fieldf = SignalField(tuple(Transmitter(t.position_m, t.power) for t in prm.transmitters))
+    return cfg, prm, fieldf
+
+
+def test_basic_reference_gets_the_tangible_parameters(monkeypatch):
+    cfg, prm, _ = _setup()
+    seen = {}
+    real_t, real_b = fss.tangible_fss, fss.basic_fss_on_field
+
+    def tangible(fieldf, p0, limits, tp, *a, **k):
+        seen["tangible"] = tp
+        return real_t(fieldf, p0, limits, replace(tp, fss=replace(tp.fss, iterations=1)), *a, **k)
+
+    def basic(fieldf, p0, tp, rng):
+        seen["basic"] = tp
+        return real_b(fieldf, p0, tp, rng)
+
+    monkeypatch.setattr(fss, "tangible_fss", tangible)
+    monkeypatch.setattr(fss, "basic_fss_on_field", basic)
+    runner.run_fss(cfg)
+    t, b = seen["tangible"], seen["basic"]
+    # the same steps, weights, box, fish and iterations; only the stagnation stop is off
+    assert b.fss == replace(t.fss, stall_window=0)
+    assert (b.lo_m, b.hi_m) == (t.lo_m, t.hi_m)
+    assert t.fss.step_ind_init == prm.step_ind_init
+    assert t.fss.step_vol_init == prm.step_vol_init
+
+
+def test_basic_fss_finds_the_global_basin_with_the_scenario_parameters():
+    cfg, prm, fieldf = _setup()
+    p0 = runner.initial_positions(cfg)
+    tp = fss.TangibleParams(
+        fss=fss.FssParams(
+            n_fish=len(p0),
+            iterations=prm.iterations,
+            step_ind_init=prm.step_ind_init,
+            step_ind_final=prm.step_ind_final,
+            step_vol_init=prm.step_vol_init,
+            step_vol_final=prm.step_vol_final,
+        ),
+        lo_m=prm.box_min_m,
+        hi_m=prm.box_max_m,
+    )
+    best = np.array(
+        [fss.basic_fss_on_field(fieldf, p0, tp, np.random.default_rng(s)).best_f for s in range(40)]
+    )
+    # global basin 0.1429 at (0, 0, -4) m, the other one 0.1673 (BENCHMARKS "fss_paper seeds");
+    # measured 35 of 40 with the chosen steps (16 of 40 with the old 0.3 -> 0.02, vol 0.02)
+    assert (best < 0.15).sum() >= 32
+    assert np.median(best) < 0.1435
