@@ -250,7 +250,7 @@ class FailsafeConfig(_Model):
         "again (0 = off; docs/ONBOARD.md) [s].",
     )
     takeoff_guard_retries: int = Field(
-        2, ge=0, description="Take-off guard re-anchors before the vehicle lands instead."
+        5, ge=0, description="Take-off guard re-anchors before the vehicle lands instead."
     )
     sonar_min_range_m: float = Field(
         0.3, ge=0, description="The altitude sensor's minimum range (PX4Flow sonar: 0.3 m) [m]."
