@@ -67,7 +67,10 @@ class SwarmFlightOptions:
     view_margin_deg: float = 10.0  # a yaw keeping every neighbour this far inside the FOV is
     #                                 good enough: among those the smallest turn
     yaw_rate_share: float = 0.6  # a tracked yaw profile turns at most at this share of 45 deg/s
-    yaw_extra_max_s: float = 6.0  # ... lengthening a move by at most this [s]
+    yaw_extra_max_s: float = 10.0  # ... lengthening a move by at most this [s]
+    # a tracked profile turns at most this far per move [deg] (90 deg / 6 s in the 40-iteration
+    # flights of 15:52 and 16:01; 180 / 10 s kept more views with the larger FSS steps)
+    yaw_track_max_deg: float = 180.0
     turn_min_s: float = 0.05  # turns shorter than this happen during the move [s]
     turn_settle_s: float = 0.3  # wait after a turn before moving [s]
     # the planner's feasibility check sees the cameras narrowed by this per side [deg] (relative
@@ -292,7 +295,8 @@ class SwarmPilot:
         yaw_now = self.yaw if self.yaw is not None else self.yaw0
         s = np.linspace(0.0, 1.0, samples)[:, None, None]
         vy = C.view_yaws(start[None] + s * (targets - start)[None], yaw_now, self.view_sensors,
-                         cap_rad=math.radians(self.opt.view_margin_deg))  # fmt: skip
+                         cap_rad=math.radians(self.opt.view_margin_deg),
+                         max_track_rad=math.radians(self.opt.yaw_track_max_deg))  # fmt: skip
         self.views.append(vy)
         rate = C.profile_rate(vy.profile) if vy.tracked.any() else 0.0
         return vy.profile, 1.875 * rate / (self.opt.yaw_rate_share * YAW_SLEW_RAD_S)

@@ -60,6 +60,12 @@ def test_fss_flight_keeps_the_hard_limits_and_writes_fig26(tmp_path):
     assert d["inner_zone_violations"] == 0 and d["hard_range_violations"] == 0
     assert d["constraint_violations"] == 0 and d["collisions"] == 0 and d["crashed"] == []
     assert d["min_distance_m"] >= 0.6 and d["max_distance_m"] <= 2.8
+    # neighbours kept in camera view (issue 9 item 2) over the iterations (take-off and the
+    # move onto the start excluded), on the truth: 100 % in the runs of 2026-12-12 (40
+    # iterations: 97.1 %, 90.8 % with larger steps); before the fix (no cameras for the
+    # planner, centroid yaw held through the moves) 14 % over 6 iterations
+    assert d["visibility_fraction"] >= 0.9, d["visibility_lost"]
+    assert d["visibility_at_measurements"] >= 0.8 and d["visibility_moves"] >= 0.85
     run_dir = Path(d["run_dir"])
     rows = (run_dir / "fss_cost_progress.csv").read_text().splitlines()
     assert rows[0].startswith("iteration,tangible_min_cost") and len(rows) >= 3
