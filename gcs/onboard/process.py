@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -228,12 +229,15 @@ def make_clock(mode: str, rate: float, camera_source: str) -> Clock:
 
 class _Mailbox:
     """Frame hand-over from the camera thread: up to ``slots`` frames, oldest taken first; a
-    frame arriving when all slots are full pushes out the oldest (counted in ``replaced``)."""
+    frame arriving when all slots are full pushes out the oldest (counted in ``replaced``
+    unless it was captured before ``t_start``, the loop's start: the backlog that queued in the
+    socket while the process opened its board is stale, not a frame the loop missed)."""
 
-    def __init__(self, slots: int = 2) -> None:
+    def __init__(self, slots: int = 2, t_start: float = -math.inf) -> None:
         self.cond = threading.Condition()
         self.frames: deque[Frame] = deque()
         self.slots = slots
+        self.t_start = t_start
         self.replaced = 0
         self.ended = False
         self.error: BaseException | None = None
@@ -241,8 +245,8 @@ class _Mailbox:
     def put(self, f: Frame) -> None:
         with self.cond:
             if len(self.frames) >= self.slots:
-                self.frames.popleft()
-                self.replaced += 1
+                old = self.frames.popleft()
+                self.replaced += old.time_s >= self.t_start
             self.frames.append(f)
             self.cond.notify()
 
@@ -346,7 +350,7 @@ def run_onboard(
             truth_fn=truth_fn,
         )
         params.attach(loop)
-        box = _Mailbox()
+        box = _Mailbox(t_start=clock.now())
         th = threading.Thread(target=_camera_thread, args=(camera, box, stop), daemon=True)
         th.start()
         t0 = clock.now()

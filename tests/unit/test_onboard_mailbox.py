@@ -27,3 +27,11 @@ def test_more_than_a_frame_behind_drops_the_oldest():
         box.put(_f(k))
     assert box.replaced == 3
     assert [box.take(0.0).seq, box.take(0.0).seq] == [3, 4]
+
+
+def test_stale_backlog_from_before_the_loop_started_is_not_counted():
+    box = _Mailbox(t_start=10 / 30.0)
+    for k in range(14):  # frames 0-9 queued while the board was being opened
+        box.put(_f(k))
+    assert box.replaced == 2  # frames 10 and 11 were the loop's to take
+    assert [box.take(0.0).seq, box.take(0.0).seq] == [12, 13]
