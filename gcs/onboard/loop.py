@@ -253,11 +253,13 @@ class OnboardLoop:
                 items.append((ta, 2, lambda: est.add_altitude(ta, alt)))
                 self._last_alt_t = ta
                 self._tel_alt = True
+                self._airborne_check(alt)
         if self.flow is not None:
             for s in self.flow.poll():
                 items.append((s.time_s, 3, lambda s=s: est.add_flow(s)))
                 if s.ground_distance_m is not None and s.ground_distance_m > 0:
                     self._last_alt_t = s.time_s
+                    self._airborne_check(s.ground_distance_m)
                 self.last_flow = s
             if self.relay is not None:
                 for buf in self.flow.raw:
@@ -300,9 +302,21 @@ class OnboardLoop:
             return tel
         return dataclasses.replace(tel, roll_rad=tel.roll_rad - br, pitch_rad=tel.pitch_rad - bp)
 
-    def _finish_trim(self) -> None:
+    def _airborne_check(self, height_m: float) -> None:
+        """A valid height above the sonar's minimum range during the level trim: the vehicle
+        is not on the ground (a process restarted in flight) — end the trim untrimmed at once
+        instead of holding minimum thrust in the air."""
+        if self.level_trim_rad is None and (
+            height_m > self.cfg.failsafe.sonar_min_range_m + TAKEOFF_GUARD_MARGIN_M
+        ):
+            self._finish_trim(airborne=True)
+
+    def _finish_trim(self, *, airborne: bool = False) -> None:
         bias = self._trim_sum / max(self._trim_n, 1)
-        if self._trim_n < 3 or float(np.max(np.abs(bias))) > LEVEL_TRIM_MAX_RAD:
+        if airborne:
+            msg = "level trim skipped: airborne (valid height above the sonar's range)"
+            bias = np.zeros(2)
+        elif self._trim_n < 3 or float(np.max(np.abs(bias))) > LEVEL_TRIM_MAX_RAD:
             msg = (
                 f"level trim rejected ({self._trim_n} samples, roll {math.degrees(bias[0]):.2f}"
                 f" deg, pitch {math.degrees(bias[1]):.2f} deg): no trim"

@@ -87,3 +87,44 @@ def test_trim_off_and_rejected_trim():
         clock.advance(0.02)
         loop.tick()
     assert loop.level_trim_rad == (0.0, 0.0)
+
+
+def test_trim_is_skipped_when_the_vehicle_is_already_airborne():
+    """A process restarted in flight must not hold minimum thrust in the air."""
+    from gcs.onboard.estimator import FlowSample
+
+    cfg = default_vehicle()
+
+    class AirBoard:
+        def __init__(self, clock):
+            self.clock, self.sent = clock, []
+
+        def telemetry(self):
+            return BoardTelemetry(self.clock.now(), 0.01, 0.0, 0.0)
+
+        def send_setpoint(self, sp):
+            self.sent.append(sp)
+
+        def is_alive(self):
+            return True
+
+        def close(self):
+            pass
+
+    class AirFlow:
+        def __init__(self, clock):
+            self.clock, self.raw = clock, []
+
+        def poll(self):
+            return [FlowSample(self.clock.now(), 0.0, 0.0, 200, 1.2)]  # 1.2 m above ground
+
+    clock = SimClock()
+    board = AirBoard(clock)
+    loop = OnboardLoop(
+        cfg, board, None, clock, TargetManager(parse_target("hover")), flow=AirFlow(clock)
+    )
+    for _ in range(5):
+        clock.advance(0.05)
+        loop.tick()
+    assert loop.level_trim_rad == (0.0, 0.0)
+    assert all(sp.thrust > cfg.controller.thrust_min for sp in board.sent[1:])
