@@ -289,6 +289,21 @@ def fly_formation_mission(
         # the virtual leader is in the target region: hold the last plan until the vehicles
         # (which lag the plan) have arrived, at most catch_up_s
         final = mpc.desired_now() if rows else mem0[:, :3]
+        if rows and mpc.finished:
+            # the MPC ends a leg once the virtual leader is within half the target radius,
+            # and the vehicles lag the plan: holding that last plan left the formation's true
+            # centre 0.3-0.53 m short of a 0.5 m target (10 runs of formation_passage).  The
+            # hold moves the whole formation (shape kept, within the target region the planner
+            # reached: at most r/2) so that its centre, as the result measures it, is on the
+            # last target.
+            last_t = np.asarray(prm.targets_m[-1], float)
+            centre_off = (mem0[:, :3] - x0[:3]).mean(0)
+            shift = last_t[:2] - (final.mean(0) - centre_off)[:2]
+            norm = float(np.linalg.norm(shift))
+            if norm > 0.5 * prm.target_radius_m:
+                shift *= 0.5 * prm.target_radius_m / norm
+            final = final.copy()
+            final[:, :2] += shift
         yf = yaw_des if yaw_des is not None else np.full(n, yaw0)
         r = tree.root
         t_c = run.sim_time() or 0.0
