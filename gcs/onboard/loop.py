@@ -390,6 +390,19 @@ class OnboardLoop:
             self.fs.force(t, Mode.LAND, "take-off guard: no sonar sample after re-anchoring")
         return True
 
+    def _ground_clamp(self, est) -> bool:
+        """The flat ground (the estimator's own assumption, p_z = -height) is a bound: an
+        estimate below it — the thrust model integrating a vehicle that sits on the ground
+        before the sonar has a sample — is put back on the ground with no downward speed.
+        True if it acted."""
+        if est.pos_m[2] <= 0.0:
+            return False
+        x = self.est.x.copy()  # copy-on-write, as reset_position does
+        x[2] = 0.0
+        x[5] = min(float(x[5]), 0.0)
+        self.est.x = x
+        return True
+
     def _poll_ground(self) -> None:
         """Ground messages: target changes, land command."""
         if self.relay is not None:
@@ -485,7 +498,7 @@ class OnboardLoop:
         self._poll_ground()
         tel, used = self._ingest(t_frame, dets)
         est = self.est.estimate(t)
-        if self._takeoff_guard(t, est):
+        if self._takeoff_guard(t, est) or self._ground_clamp(est):
             est = self.est.estimate(t)
         tgt = self.targets.target
         height = -est.pos_m[2] if est.alt_valid else (tel.altitude_m if tel else None)
@@ -546,7 +559,14 @@ class OnboardLoop:
             sp = out.setpoint
         if sp is not None:
             self.board.send_setpoint(sp)
-            self.est.add_thrust(t, sp.thrust, self.cfg.model.hover_thrust)
+            hover = self.cfg.model.hover_thrust
+            # during the level trim the vehicle rests on the ground at minimum thrust: the
+            # ground carries the rest of its weight, so the thrust model gets no net force
+            # (fed the minimum thrust it sank the estimate 1.1 m "below the ground" in 0.5 s,
+            # and the take-off that followed overshot to 2.3 m: formation_passage followers lost
+            # their neighbours' patterns)
+            on_ground = mode == Mode.TAKEOFF and self.level_trim_rad is None
+            self.est.add_thrust(t, hover if on_ground else sp.thrust, hover)
         latency = time.perf_counter() - t_in
         self._report(t, mode, dets, used, est, out, sp, tel)
         return StepInfo(t, mode, sp, dets, used, out, latency)

@@ -128,3 +128,26 @@ def test_trim_is_skipped_when_the_vehicle_is_already_airborne():
         loop.tick()
     assert loop.level_trim_rad == (0.0, 0.0)
     assert all(sp.thrust > cfg.controller.thrust_min for sp in board.sent[1:])
+
+
+def test_estimate_stays_on_the_ground_during_the_trim_and_the_take_off_does_not_overshoot():
+    # at minimum thrust on the ground the thrust model alone would sink the height estimate
+    # "below the ground" (1.1 m in 0.5 s was seen); the take-off then climbed on a wrong
+    # estimate and overshot to 2.3 m (formation_passage followers lost their neighbours)
+    cfg = default_vehicle()
+    world = sim_world.World.from_configs([cfg], np.zeros((1, 3)), seed=2)
+    clock = SimClock()
+    loop = OnboardLoop(
+        cfg, WorldBoard(world, 0), None, clock, TargetManager(parse_target("hover")),
+        flow=WorldFlow(world, 0),
+    )  # fmt: skip
+    est_down, heights = [], []
+    while world.t < 6.0:
+        world.step()
+        clock.advance(world.dt)
+        if loop.tick() is not None:
+            if loop.level_trim_rad is None:
+                est_down.append(float(loop.est.estimate(clock.now()).pos_m[2]))
+            heights.append(-world.vehicle(0).position_m[2])
+    assert len(est_down) > 5 and max(est_down) < 0.01, max(est_down)
+    assert max(heights) < cfg.onboard.takeoff_height_m + 0.35, max(heights)
