@@ -916,6 +916,7 @@ def bench_processes(
             "workers": cams.get("render_workers"),
             "frames_rendered": cams.get("frames_rendered"),
             "frames_skipped": cams.get("frames_skipped"),
+            "skipped_at_s": cams.get("skipped_at_s"),  # simulated exposure times (first 100)
             "client_drops": cams.get("client_drops"),
         }
     return {

@@ -576,6 +576,7 @@ class CameraStreams:
         self.frames_sent = 0
         self.frames_rendered = 0
         self.frames_skipped = 0
+        self.skip_times: list[float] = []  # exposure times [s] of the first skipped frames
         self.render_cpu_s = 0.0
         self.pool: RenderPool | None = None
         workers = default_render_workers() if render_workers is None else render_workers
@@ -729,8 +730,7 @@ class CameraStreams:
         for i, q in enumerate(self._pending):  # too old to be worth rendering (module docstring)
             max_age = MAX_EXPOSURE_AGE_PERIODS / self.rig.cams[i].fps
             while q and t - q[0].t > max_age + 1e-9:
-                q.pop(0)
-                self.frames_skipped += 1
+                self._skipped(q.pop(0).t)
         while pool.free_slots():
             waiting = [(self._served[i], i) for i, q in enumerate(self._pending) if q]
             if not waiting:
@@ -755,7 +755,7 @@ class CameraStreams:
             self._inflight[i] -= 1
             self.frames_rendered += 1
             if k <= self._last_k[i]:  # a newer exposure of this camera overtook it
-                self.frames_skipped += 1
+                self._skipped(t)
                 continue
             self._last_k[i] = k
             self._deliver(i, t, img)  # (sent from the slot; only unsent rest copied)
@@ -791,11 +791,17 @@ class CameraStreams:
             elif n < len(head) + len(pix):
                 c.out += pix[n - len(head) :]
 
+    def _skipped(self, t: float) -> None:
+        self.frames_skipped += 1
+        if len(self.skip_times) < 100:
+            self.skip_times.append(round(float(t), 3))
+
     def stats(self) -> dict:
         return {
             "frames_rendered": self.frames_rendered,
             "frames_sent": self.frames_sent,
             "frames_skipped": self.frames_skipped,
+            "skipped_at_s": self.skip_times,
             "client_drops": sum(c.dropped for c in self.clients),
             "render_cpu_ms_per_frame": 1e3 * self.render_cpu_s / max(self.frames_rendered, 1),
             "render_cpu_s": self.render_cpu_s,
