@@ -1,7 +1,8 @@
 """The fss_paper scenario's FSS parameters (issue 9 cost target, docs/BENCHMARKS.md "fss_paper
-seeds"): the basic-FSS reference gets exactly the tangible FSS's parameters, and with them it
-finds the map's global basin reliably (the tangible runs are too slow for a unit test; the
-bench and the seed table measure them)."""
+seeds"): the basic-FSS reference gets exactly the tangible FSS's parameters; and the step sweep's
+finding that larger early steps (0.7 -> 0.05 of the box) make the basic FSS find the map's
+global basin reliably (the tangible runs are too slow for a unit test; the bench and the seed
+table measure them)."""
 
 from dataclasses import replace
 from pathlib import Path
@@ -46,17 +47,17 @@ def test_basic_reference_gets_the_tangible_parameters(monkeypatch):
     assert t.fss.step_vol_init == prm.step_vol_init
 
 
-def test_basic_fss_finds_the_global_basin_with_the_scenario_parameters():
+def test_basic_fss_finds_the_global_basin_with_the_sweeps_large_steps():
     cfg, prm, fieldf = _setup()
     p0 = runner.initial_positions(cfg)
     tp = fss.TangibleParams(
         fss=fss.FssParams(
             n_fish=len(p0),
             iterations=prm.iterations,
-            step_ind_init=prm.step_ind_init,
-            step_ind_final=prm.step_ind_final,
-            step_vol_init=prm.step_vol_init,
-            step_vol_final=prm.step_vol_final,
+            step_ind_init=0.7,
+            step_ind_final=0.05,
+            step_vol_init=1.4,  # the standard step_vol = 2 step_ind
+            step_vol_final=0.1,
         ),
         lo_m=prm.box_min_m,
         hi_m=prm.box_max_m,
@@ -65,6 +66,6 @@ def test_basic_fss_finds_the_global_basin_with_the_scenario_parameters():
         [fss.basic_fss_on_field(fieldf, p0, tp, np.random.default_rng(s)).best_f for s in range(40)]
     )
     # global basin 0.1429 at (0, 0, -4) m, the other one 0.1673 (BENCHMARKS "fss_paper seeds");
-    # measured 35 of 40 with the chosen steps (16 of 40 with the old 0.3 -> 0.02, vol 0.02)
+    # measured 35 of 40 with these steps (16 of 40 with the scenario's 0.3 -> 0.02, vol 0.02)
     assert (best < 0.15).sum() >= 32
     assert np.median(best) < 0.1435
