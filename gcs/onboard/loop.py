@@ -83,16 +83,18 @@ class NeighbourVelocity:
     relative position, updated at each used detection), with a critically damped alpha-beta
     filter of bandwidth ``bandwidth_rad_s`` (second-order roll-off, so the vision noise is not
     differentiated into the setpoints: ~1 cm of vision noise at 30 Hz gives ~5-7 mm/s).
-    Documented choice (docs/ONBOARD.md): bandwidth 4 rad/s (3 rad/s until 2026-12-12: in
-    process 4 lowers the 3-in-line followers' and the pair follower's errors; 5 and 8 did not
-    help, a third-order filter with acceleration feed-forward made them worse), valid
+    Documented choice (docs/ONBOARD.md): bandwidth 3 rad/s (4 rad/s, tried on 2026-12-12,
+    lowered the hovering chain's errors ~5 % in process, but in the formation_line flight,
+    which turns the vehicles, the followers lost their neighbours' patterns and landed or
+    collided in 2 of 2 runs, against 0 of 3 at 3 rad/s; 5 and 8 did not help, a third-order
+    filter with acceleration feed-forward made the chain worse), valid
     ``settle_s`` after (re)start, reset after a gap of ``max_gap_s`` without detections, speed
     clamped to ``max_speed_m_s``.
     """
 
     def __init__(
         self,
-        bandwidth_rad_s: float = 4.0,
+        bandwidth_rad_s: float = 3.0,
         settle_s: float = 1.0,
         max_gap_s: float = 0.3,
         max_speed_m_s: float = 2.0,
