@@ -540,9 +540,12 @@ class OnboardLoop:
             ref = self._reference_for_mode(mode, t, est)
             if self.nv is not None and isinstance(tgt, PatternHold) and tgt.moving:
                 if used is not None and est.rel_valid:
-                    # q = p + r with r predicted from the frame by r' = -v: the neighbour's
-                    # position at the frame's time, so it is stamped with that time
-                    self.nv.update(t - est.since_detection_s, est.pos_m + est.rel_m)
+                    # q = p + r, stamped with the step's time (stamping it with the frame's
+                    # time, tried on 2026-12-12, made the formation_line followers lose their
+                    # neighbours in 6 of 6 flights of a bisection, 2 of 2 reached with the step
+                    # time; why is not established — suspected: the frame time derived from
+                    # since_detection_s is not monotonic when detections are replayed)
+                    self.nv.update(t, est.pos_m + est.rel_m)
                 v_n = self.nv.velocity(t) if mode == Mode.TRACK else None
                 if v_n is not None:  # eq. (9): de/dt = v_neighbour - v (NeighbourVelocity)
                     ff = odom_to_imu(v_n, est.yaw_rad)
