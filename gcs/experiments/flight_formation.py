@@ -286,6 +286,10 @@ def fly_formation_mission(
             if late > planner.prm.dt_s:
                 t_base, k_base, t_next = t_next + late, k, t_next + late
                 resyncs += 1
+        # the formation's centre relative to the virtual leader (mean over the members' desired
+        # offsets) and the last target: the final hold and the end error below both use them
+        centre_off = (mem0[:, :3] - x0[:3]).mean(0)
+        last_t = np.asarray(prm.targets_m[-1], float)
         # the virtual leader is in the target region: hold the last plan until the vehicles
         # (which lag the plan) have arrived, at most catch_up_s
         final = mpc.desired_now() if rows else mem0[:, :3]
@@ -296,8 +300,6 @@ def fly_formation_mission(
             # hold moves the whole formation (shape kept, within the target region the planner
             # reached: at most r/2) so that its centre, as the result measures it, is on the
             # last target.
-            last_t = np.asarray(prm.targets_m[-1], float)
-            centre_off = (mem0[:, :3] - x0[:3]).mean(0)
             shift = last_t[:2] - (final.mean(0) - centre_off)[:2]
             norm = float(np.linalg.norm(shift))
             if norm > 0.5 * prm.target_radius_m:
@@ -346,10 +348,8 @@ def fly_formation_mission(
     landed = [s for k, s in enumerate(sysids) if -P[-1, k, 2] < 0.3]
     # target reached: the virtual leader reached every leg and the formation's true centre
     # (mean over the members' desired offsets) ends within the target radius of the last target
-    centre_off = (mem0[:, :3] - x0[:3]).mean(0)
-    last = np.asarray(prm.targets_m[-1], float)
     end_centre = P[-1].mean(0) - centre_off
-    end_err = float(np.linalg.norm(end_centre[:2] - last[:2]))
+    end_err = float(np.linalg.norm(end_centre[:2] - last_t[:2]))
     reached = bool(mpc.finished and len(mpc.legs_reached) == len(prm.targets_m)
                    and end_err <= prm.target_radius_m and not crashed and not landed)  # fmt: skip
     res: dict[str, Any] = {
