@@ -42,6 +42,14 @@ and height that the other axes and the failsafes rely on.
   ``cos ψ cos θ`` first; gated (chi² 1 dof 10.8), and re-initialised from the sample after
   ``alt_reinit_after_rejects`` consecutive rejections (a step in the ground, or a diverged z).
 
+*Ground bound* (``ground_bound``, default on): the flat ground of the altitude model is a bound
+on the state.  After every propagation and update (replays included) and in the prediction
+:meth:`RelativeEstimator.estimate` returns, a position below it (``p_z > 0``) is put back on it,
+``p_z := 0`` with ``v_z := min(v_z, 0)``; the covariance is left as it is.  The model has no
+ground reaction: a vehicle standing on the ground below hover thrust (and below the sonar's
+minimum range, so no height sample) would sink "below the ground" on the thrust model (the
+level trim at minimum thrust sank it 0.6-1.1 m, and the take-off that followed overshot).
+
 Paper Sect. 3.1 — a detection is used *only once the pattern was detected repeatedly*: a pattern
 ID must be seen in ``confirm_frames`` (default **N = 3**, 0.1 s at 30 fps) consecutive frames
 before its measurements enter the filter; any frame without it resets the count.  Every used
@@ -254,6 +262,7 @@ class EstimatorParams:
     use_attitude_input: bool = True
     init_rel_std_m: float = 0.5
     init_vel_std_m_s: float = 0.5
+    ground_bound: bool = True
 
 
 @dataclass(frozen=True)
@@ -436,6 +445,7 @@ class RelativeEstimator:
         x, P = self.x, self.P
         if t > self.t:
             x, P = self._predict(x, P, t - self.t, self.att)
+            x = self._on_ground(x)
         x, P = x.copy(), P[6:9, 6:9].copy()  # the caller's arrays never alias the state
         since = t - self.t_vis
         return Estimate(
@@ -454,6 +464,14 @@ class RelativeEstimator:
         """Move the odometry origin (p := pos, default 0)."""
         x = self.x.copy()  # copy-on-write: history snapshots share the state arrays
         x[0:3] = 0.0 if pos_m is None else np.asarray(pos_m, dtype=float)
+        self.x = x
+
+    def reanchor_height(self) -> None:
+        """Put the height estimate on the ground: p_z := 0, v_z := 0 (the take-off guard,
+        :meth:`gcs.onboard.loop.OnboardLoop._takeoff_guard`)."""
+        x = self.x.copy()  # copy-on-write: history snapshots share the state arrays
+        x[2] = 0.0
+        x[5] = 0.0
         self.x = x
 
     # ----------------------------------------------------------------------------- internals
@@ -536,6 +554,15 @@ class RelativeEstimator:
             float(p.accel_noise_z), float(qt),
         )  # fmt: skip
 
+    def _on_ground(self, x: np.ndarray) -> np.ndarray:
+        """``x`` with the ground bound of the module docstring (a new array if it acts)."""
+        if not self.p.ground_bound or x[2] <= 0.0:
+            return x
+        x = x.copy()  # copy-on-write: never write the state in place
+        x[2] = 0.0
+        x[5] = min(float(x[5]), 0.0)
+        return x
+
     def _R(self, att: tuple[float, float, float]) -> np.ndarray:
         """``rotation_zyx(*att)`` (body -> O), cached for the current attitude sample."""
         if att is not self._rot_att:
@@ -568,7 +595,12 @@ class RelativeEstimator:
         return bool(ok)
 
     def _apply(self, ev: _Event) -> None:
+        """Advance to the event's time, use it, then bound the state (:meth:`_on_ground`)."""
         self._advance(ev.t)
+        self._use(ev)
+        self.x = self._on_ground(self.x)
+
+    def _use(self, ev: _Event) -> None:
         p = self.p
         if ev.kind == "att":
             self.att = ev.data  # type: ignore[assignment]

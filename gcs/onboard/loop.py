@@ -380,29 +380,12 @@ class OnboardLoop:
         self.takeoff_guard_events.append((t, text))
         if self.relay is not None:
             self.relay.statustext(text)
-        # re-anchor: height 0, vertical speed 0 (copy-on-write, as reset_position does)
-        x = self.est.x.copy()
-        x[2] = 0.0
-        x[5] = 0.0
-        self.est.x = x
+        self.est.reanchor_height()  # height 0, vertical speed 0
         self._above_since = None
         self._takeoff_ref = None  # the ramp restarts from the re-anchored estimate
         self.ctl.reset()
         if give_up:
             self.fs.force(t, Mode.LAND, "take-off guard: no sonar sample after re-anchoring")
-        return True
-
-    def _ground_clamp(self, est) -> bool:
-        """The flat ground (the estimator's own assumption, p_z = -height) is a bound: an
-        estimate below it — the thrust model integrating a vehicle that sits on the ground
-        before the sonar has a sample — is put back on the ground with no downward speed.
-        True if it acted."""
-        if est.pos_m[2] <= 0.0:
-            return False
-        x = self.est.x.copy()  # copy-on-write, as reset_position does
-        x[2] = 0.0
-        x[5] = min(float(x[5]), 0.0)
-        self.est.x = x
         return True
 
     def _poll_ground(self) -> None:
@@ -500,7 +483,7 @@ class OnboardLoop:
         self._poll_ground()
         tel, used = self._ingest(t_frame, dets)
         est = self.est.estimate(t)
-        if self._takeoff_guard(t, est) or self._ground_clamp(est):
+        if self._takeoff_guard(t, est):
             est = self.est.estimate(t)
         tgt = self.targets.target
         height = -est.pos_m[2] if est.alt_valid else (tel.altitude_m if tel else None)

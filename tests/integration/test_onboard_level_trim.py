@@ -149,5 +149,7 @@ def test_estimate_stays_on_the_ground_during_the_trim_and_the_take_off_does_not_
             if loop.level_trim_rad is None:
                 est_down.append(float(loop.est.estimate(clock.now()).pos_m[2]))
             heights.append(-world.vehicle(0).position_m[2])
-    assert len(est_down) > 5 and max(est_down) < 0.01, max(est_down)
+    # on the ground exactly: the estimator's ground bound (without it, fed the hover thrust, the
+    # estimate still sinks ~1e-4 m on the IMU's untrimmed tilt bias, cos(roll) cos(pitch) < 1)
+    assert len(est_down) > 5 and max(est_down) <= 0.0, max(est_down)
     assert max(heights) < cfg.onboard.takeoff_height_m + 0.35, max(heights)

@@ -217,3 +217,55 @@ def test_flow_is_body_frame_velocity_under_tilt():
         est.add_flow(FlowSample(t + 0.001, float(vb[0]), float(vb[1]), 255))
     got = est.estimate(3.0).vel_m_s
     np.testing.assert_allclose(got, v, atol=0.005)
+
+
+def _on_the_ground_below_hover(est, seconds=1.0, ratio=0.5):
+    """A vehicle standing on the ground at ``ratio`` x hover thrust, level, no height sample
+    (below the sonar's minimum range) and no usable flow: attitude and thrust at 50 Hz.
+    Returns the vertical position of every state and prediction seen [m, NED]."""
+    downs = []
+    for k in range(int(seconds * 50) + 1):
+        t = k / 50
+        est.add_attitude(t, 0.0, 0.0, 0.0)
+        est.add_thrust(t, ratio * 0.4, 0.4)
+        est.add_flow(FlowSample(t, 0.0, 0.0, 0))  # quality 0: ignored
+        downs += [float(est.x[2]), float(est.estimate(t + 0.03).pos_m[2])]
+    return downs
+
+
+def test_ground_bound_keeps_the_estimate_on_the_flat_ground():
+    """The model has no ground reaction: below hover thrust, with no height sample, the thrust
+    model sinks the estimate below the ground (p_z > 0, NED) — here ~2 m in 1 s at half hover
+    thrust.  The ground bound keeps every state, every snapshot and every prediction on the
+    ground, also after a late sample rolls the filter back and replays (module docstring)."""
+    sunk = make(ground_bound=False)
+    assert max(_on_the_ground_below_hover(sunk)) > 1.0  # the test would see a missing bound
+
+    est = make()
+    downs = _on_the_ground_below_hover(est)
+    assert max(downs) <= 0.0
+    e = est.estimate(1.2)
+    assert e.pos_m[2] == 0.0 and e.vel_m_s[2] <= 0.0
+    # late samples (zero thrust from 0.6 s on, an attitude sample): roll back and replay
+    replays = est.stats["replays"]
+    est.add_thrust(0.6, 0.0, 0.4)
+    est.add_attitude(0.85, 0.0, 0.0, 0.0)
+    assert est.stats["replays"] == replays + 2 and est.stats["too_late"] == 0
+    assert est.x[2] <= 0.0 and max(s.x[2] for _, s in est._hist) <= 0.0
+    assert est.estimate(1.0).pos_m[2] <= 0.0 and est.estimate(1.5).pos_m[2] <= 0.0
+    # with thrust above hover the estimate may leave the ground: the bound is one-sided
+    est.add_thrust(1.0, 0.6, 0.4)
+    assert est.estimate(1.5).pos_m[2] < -0.1
+
+
+def test_reanchor_height_puts_the_estimate_on_the_ground_copy_on_write():
+    est = make()
+    est.add_attitude(0.0, 0.0, 0.0, 0.0)
+    est.add_altitude(0.0, 1.0)
+    est.add_flow(FlowSample(0.05, 0.2, 0.0, 255))
+    x_before = est.x
+    held = x_before.copy()
+    est.reanchor_height()
+    assert est.x[2] == 0.0 and est.x[5] == 0.0
+    np.testing.assert_array_equal(est.x[[0, 1, 3, 4, 6, 7, 8]], held[[0, 1, 3, 4, 6, 7, 8]])
+    np.testing.assert_array_equal(x_before, held)  # the history's snapshot is not written
