@@ -22,26 +22,33 @@ sim_world = pytest.importorskip("gcs.sim_vehicle.world")
 
 
 def _fly(cfg, seconds: float, seed: int = 2):
+    """A hover from the ground in the simulated world.  Per control step: ``thrusts`` (t [s],
+    thrust set-point; steps that sent one), ``heights`` (t, true height [m]) and ``est_down``
+    (t, the estimate's p_z [m, NED, down], 1.0 while the level trim runs else 0.0)."""
     world = sim_world.World.from_configs([cfg], np.zeros((1, 3)), seed=seed)
     clock = SimClock()
     loop = OnboardLoop(
         cfg, WorldBoard(world, 0), None, clock, TargetManager(parse_target("hover")),
         flow=WorldFlow(world, 0),
     )  # fmt: skip
-    thrusts, heights = [], []
+    thrusts, heights, est_down = [], [], []
     while world.t < seconds:
         world.step()
         clock.advance(world.dt)
         info = loop.tick()
-        if info is not None and info.setpoint is not None:
+        if info is None:
+            continue
+        if info.setpoint is not None:
             thrusts.append((world.t, info.setpoint.thrust))
-            heights.append((world.t, -world.vehicle(0).position_m[2]))
-    return world, loop, np.array(thrusts), np.array(heights)
+        heights.append((world.t, -world.vehicle(0).position_m[2]))
+        trimming = float(loop.level_trim_rad is None)
+        est_down.append((world.t, float(loop.est.estimate(clock.now()).pos_m[2]), trimming))
+    return world, loop, np.array(thrusts), np.array(heights), np.array(est_down)
 
 
 def test_trim_recovers_the_imu_bias_on_the_ground_then_takes_off():
     cfg = default_vehicle()
-    world, loop, thrusts, heights = _fly(cfg, 4.0)
+    world, loop, thrusts, heights, _e = _fly(cfg, 4.0)
     bias = np.asarray(world.sensors.imu.bias["att"])[0, :2]
     assert np.max(np.abs(bias)) > math.radians(0.6)  # the seed gives a bias worth removing
     assert loop.level_trim_rad is not None
@@ -62,7 +69,7 @@ def test_trim_recovers_the_imu_bias_on_the_ground_then_takes_off():
 def test_trim_off_and_rejected_trim():
     cfg = default_vehicle()
     off = cfg.model_copy(update={"onboard": cfg.onboard.model_copy(update={"level_trim_s": 0})})
-    _w, loop, thrusts, _h = _fly(off, 0.3)
+    _w, loop, thrusts, _h, _e = _fly(off, 0.3)
     assert loop.level_trim_rad == (0.0, 0.0) and thrusts[-1, 1] > cfg.controller.thrust_min
 
     class TiltedBoard:  # standing on a slope: 8 deg of pitch is not an IMU bias
@@ -135,20 +142,8 @@ def test_estimate_stays_on_the_ground_during_the_trim_and_the_take_off_does_not_
     # "below the ground" (1.1 m in 0.5 s was seen); the take-off then climbed on a wrong
     # estimate and overshot to 2.3 m (formation_passage followers lost their neighbours)
     cfg = default_vehicle()
-    world = sim_world.World.from_configs([cfg], np.zeros((1, 3)), seed=2)
-    clock = SimClock()
-    loop = OnboardLoop(
-        cfg, WorldBoard(world, 0), None, clock, TargetManager(parse_target("hover")),
-        flow=WorldFlow(world, 0),
-    )  # fmt: skip
-    est_down, heights = [], []
-    while world.t < 6.0:
-        world.step()
-        clock.advance(world.dt)
-        if loop.tick() is not None:
-            if loop.level_trim_rad is None:
-                est_down.append(float(loop.est.estimate(clock.now()).pos_m[2]))
-            heights.append(-world.vehicle(0).position_m[2])
+    _w, _loop, _t, h, e = _fly(cfg, 6.0)
+    est_down, heights = e[e[:, 2] == 1.0, 1], h[:, 1]
     # on the ground exactly: the estimator's ground bound (without it, fed the hover thrust, the
     # estimate still sinks ~1e-4 m on the IMU's untrimmed tilt bias, cos(roll) cos(pitch) < 1)
     assert len(est_down) > 5 and max(est_down) <= 0.0, max(est_down)
