@@ -80,8 +80,9 @@ def initial_positions(cfg: Any) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 
 
-def run_fss(cfg: Any, out_dir: str | None = None) -> dict[str, Any]:
-    """Tangible FSS vs basic FSS on the scenario's map and start; CSV + PNG in out_dir."""
+def fss_problem(cfg: Any) -> tuple[Any, ...]:
+    """The scenario's FSS problem: (field, start positions, limits, tangible params, cameras,
+    MAV model) — what both the tangible and the basic FSS are run on."""
     from gcs.planners import fss
     from gcs.planners.fields import SignalField, Transmitter
 
@@ -117,6 +118,25 @@ def run_fss(cfg: Any, out_dir: str | None = None) -> dict[str, Any]:
     limits = limits_of(prm.localization)
     sensors = sensors_of(cfg, prm.localization, n)
     mav = mav_of(cfg, prm.motion.v_max_m_s, prm.motion.a_max_m_s2)
+    return fieldf, p0, limits, tp, sensors, mav
+
+
+def basic_fss_best(cfg: Any, rng_seed: int) -> np.ndarray:
+    """Best cost per iteration of the basic FSS (dimensionless particles) on the scenario's
+    map and start, with the random stream ``rng_seed`` — the reference of ``run_fss``."""
+    from gcs.planners import fss
+
+    fieldf, p0, _limits, tp, _sensors, _mav = fss_problem(cfg)
+    res = fss.basic_fss_on_field(fieldf, p0, basic_params(tp), np.random.default_rng(rng_seed))
+    return np.asarray(res.best_per_iteration, float)
+
+
+def run_fss(cfg: Any, out_dir: str | None = None) -> dict[str, Any]:
+    """Tangible FSS vs basic FSS on the scenario's map and start; CSV + PNG in out_dir."""
+    from gcs.planners import fss
+
+    prm: FssScenarioParams = _need(cfg, "fss")
+    fieldf, p0, limits, tp, sensors, mav = fss_problem(cfg)
     t0 = time.perf_counter()
     tang = fss.tangible_fss(
         fieldf, p0, limits, tp, mav, sensors=sensors, rng=np.random.default_rng(cfg.seed)

@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gcs.config import load_scenario
 from gcs.planners import fss, runner
@@ -69,3 +70,40 @@ def test_basic_fss_finds_the_global_basin_with_the_sweeps_large_steps():
     # measured 35 of 40 with these steps (16 of 40 with the scenario's 0.3 -> 0.02, vol 0.02)
     assert (best < 0.15).sum() >= 32
     assert np.median(best) < 0.1435
+
+
+def test_basic_fss_against_itself_is_a_basin_lottery_per_seed():
+    # the control behind issue 9's cost target over seeds (docs/PLANNERS.md "The cost target"):
+    # the basic FSS on this map, run with two independent random streams per seed, agrees within
+    # 10 % on only about 4 of 5 seeds (77.5 % of 0-79, 76.25 % of 100-179) although the two are
+    # the same search — the basin a run ends in is set by its first random moves — while the
+    # mean best costs agree to about 1 %
+    cfg, prm, _ = _setup()
+    a = np.array([runner.basic_fss_best(cfg, s)[-1] for s in range(40)])
+    b = np.array([runner.basic_fss_best(cfg, 10_000 + s)[-1] for s in range(40)])
+    assert len(runner.basic_fss_best(cfg, 0)) == prm.iterations
+    assert 0.55 <= np.mean(a / b <= 1.10) <= 0.92
+    assert abs(a.mean() / b.mean() - 1.0) < 0.05
+
+
+def test_fss_seeds_reports_the_mean_ratio_and_the_control(monkeypatch):
+    from gcs.cli import bench_planners
+
+    cfg, _prm, _ = _setup()
+    real = runner.run_fss
+
+    def short(c, *a, **k):  # 3 iterations: the bookkeeping, not the search, is under test
+        prm = c.planner.params
+        return real(c.model_copy(update={"planner": c.planner.model_copy(
+            update={"params": {**prm, "iterations": 3}})}), *a, **k)  # fmt: skip
+
+    monkeypatch.setattr(runner, "run_fss", short)
+    r = bench_planners._fss_seeds(SCEN, 3, first=5)
+    runs = [short(cfg.model_copy(update={"seed": s})) for s in (5, 6, 7)]
+    tang = np.array([x["best_cost"] for x in runs])
+    basic = np.array([x["basic_best_cost_same_iterations"] for x in runs])
+    assert r["seeds"] == 3 and r["first_seed"] == 5
+    assert r["mean_ratio"] == pytest.approx(tang.mean() / basic.mean())
+    assert r["within_10_percent_fraction"] == pytest.approx(np.mean(tang / basic <= 1.10))
+    ctl = np.array([runner.basic_fss_best(cfg, s + 10_000)[2] for s in (5, 6, 7)])
+    assert r["basic_self_within_10_percent_fraction"] == pytest.approx(np.mean(ctl / basic <= 1.1))
