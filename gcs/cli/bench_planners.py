@@ -106,7 +106,9 @@ def register(app: typer.Typer) -> None:
         quick: bool = typer.Option(False, "--quick", help="Fewer FSS benchmark iterations."),
         scenarios: Path = typer.Option(SCEN, "--scenarios", help="Folder of the scenarios."),
         fss_seeds: int = typer.Option(
-            -1, "--fss-seeds", help="Seeds of the per-run FSS target (default 20, 8 --quick)."
+            -1,
+            "--fss-seeds",
+            help="Seeds of the FSS cost target over seeds, with its control (default 20, 8 --quick).",
         ),
     ) -> None:
         """Coverage, FSS and formation planners against the targets of issues 8 and 9."""
