@@ -44,7 +44,11 @@ class FormationFlightOptions:
     max_time_s: float | None = None  # [s] of MPC time; None = the scenario's max_time_s
     settle_s: float = 4.0  # hover after take-off before the MPC starts [s]
     lead_s: float = 0.0  # the odometry leader's reference this far ahead (besides the lag) [s]
-    ofs_update_m: float = 0.02  # re-send a follower's offset when it changed by more [m]
+    # re-send a follower's offset (FOLL_OFS_* + DO_FOLLOW) when it changed by more [m]; 0 =
+    # every step, which keeps the followers on the eq. (9) law the offset's lead assumes
+    # (fly_formation_mission docstring: 0.02 m let a steady turn settle the onboard
+    # neighbour-velocity feed-forward on top of the lead)
+    ofs_update_m: float = 0.0
     hold_end_s: float = 2.0
     catch_up_s: float = 15.0  # after the MPC's end: time for the vehicles to arrive [s]
     settle_speed_m_s: float = 0.1  # ... or to settle: every reported speed below this
@@ -195,7 +199,17 @@ def fly_formation_mission(
     eq. (9) on a position set-point (K_D/K_P times the velocity): the root of the follow tree
     flies its reference on odometry (SET_POSITION_TARGET_LOCAL_NED); every other member holds
     its parent's pattern through its camera at the offset between the two references
-    (FOLL_OFS_*, re-sent when it changes by more than ``ofs_update_m``).  Using the members'
+    (FOLL_OFS_*), led by K_D/K_P times the follower's own velocity like the root's reference.
+    That lead is the lag of eq. (9) with ``de = -v`` (the follower damps its own speed).  The
+    onboard loop adds the followed neighbour's velocity to ``de`` (NeighbourVelocity) once its
+    filter has settled for 1 s after a DO_FOLLOW; with both, a follower settles K_D/K_P x
+    v_parent (~1.2 s x v) *ahead* of its plan.  So the offsets are re-sent every step
+    (``ofs_update_m`` 0): each DO_FOLLOW restarts that filter and the followers fly the law
+    the lead assumes.  With re-sends only on changes > 2 cm a steady turn (offsets constant in
+    the set-point frame for seconds) let the filter settle: in the short formation_line
+    variants (first target 2.5 m out) the followers swung 0.6-0.7 m ahead, their parents'
+    patterns went 40-50 deg off the side cameras' axes (half field of view 41.5 deg), they
+    landed and collided (every one of 4 recorded flights).  Using the members'
     plans from the reported states as references instead fed the PID lag back into the plan
     and made the leader oscillate (a limit cycle at the tilt limit), so they are not sent.  Figures are measured on
     the simulator's truth.  -> the result dictionary (also ``RUN_DIR/flight.json``)."""

@@ -416,6 +416,9 @@ class OnboardLoop:
         if isinstance(tgt, PatternHold):
             self.est.set_target(tgt.pattern_id, tgt.moving)
         if self.nv is not None:
+            # also on a DO_FOLLOW that only moves the offset: the formation flight re-sends
+            # its (lag-led) offsets every step and relies on this restart to keep the
+            # neighbour velocity out of eq. (9) (gcs.experiments.flight_formation)
             self.nv.reset()
         self.ctl.reset()
         log.info("target changed: %s", tgt.describe())

@@ -51,6 +51,27 @@ def test_formation_flight_reaches_the_target_without_violations(tmp_path):
 
 
 @pytest.mark.timeout(200)
+def test_formation_line_turns_through_180_deg_and_keeps_its_neighbours(tmp_path):
+    # the line with side cameras out 2.5 m (to the first target 2.5 m north, 1.5 m west, clear of
+    # the no-fly zones: the offline plan keeps 100 % visibility; via (2.5, 0) the shape contracts
+    # at the cylinder and the plan itself sees 48 %) and back: the formation turns through 180 deg
+    # with the followers holding their neighbours' patterns.  A neighbour-velocity filter fed
+    # with frame-time stamps (a92a153) made the followers lose their patterns in the turns and
+    # land (formation_line reached 3 of 7 times); CI flew no turning formation then.  With the
+    # follow offsets re-sent only on changes > 2 cm, the turn's constant offsets let the
+    # followers' neighbour-velocity feed-forward settle on top of the ground's lag lead: they
+    # flew ~0.7 m ahead, lost their patterns and collided in every recorded flight (4 of 4).
+    scen = scenario_copy(
+        "formation_line.toml", tmp_path, targets_m="[[2.5, -1.5, -1.0], [0.0, 0.0, -1.0]]"
+    )
+    d = _run("formation", str(scen), "--runs", str(tmp_path / "runs"))
+    assert d["landed"] == [] and d["crashed"] == [] and d["collisions"] == 0
+    assert d["reached_target"] and d["end_error_m"] <= 0.5
+    assert d["inner_zone_violations"] == 0 and d["hard_range_violations"] == 0
+    assert d["visibility_fraction"] >= 0.98
+
+
+@pytest.mark.timeout(200)
 def test_fss_flight_keeps_the_hard_limits_and_writes_fig26(tmp_path):
     # the vehicles hover on odometry (no camera in the loop): 2x real time, 5 fps cameras
     scen = scenario_copy("fss_paper.toml", tmp_path)
