@@ -559,8 +559,12 @@ class FormationPlanner:
         self.X: np.ndarray | None = None
         self.delta_hi = prm.delta_max_s  # the current leg's bound (:meth:`leg_delta_max`)
         # starts of a leg's initial plan, tried in turn until one is feasible: (turn, bend)
-        # of :meth:`initial_guess`
-        self.initial_starts: list[tuple[int, float]] = [(0, 0.0), (0, 0.3), (0, -0.3)]
+        # of :meth:`initial_guess` -- the greedy pursuit, bent to each side, then forced
+        # round each way (one of them is the long way round: a turnaround whose short way is
+        # blocked by an obstacle; a start equal to one tried before is skipped)
+        self.initial_starts: list[tuple[int, float]] = [
+            (0, 0.0), (0, 0.3), (0, -0.3), (1, 0.0), (-1, 0.0),
+        ]  # fmt: skip
         self._lb: Bounds | None = None
         self._fb: Bounds | None = None
         self._warm_kernels()
@@ -812,9 +816,12 @@ class FormationPlanner:
             # the greedy pursuit first; if its optimum is infeasible (a local solver started
             # straight at an obstacle may stay behind it) also starts bending to each side,
             # keeping the best feasible result
-            best = None
+            best, tried = None, []
             for turn, bend in self.initial_starts:
                 X0 = self.reach_target(self.initial_guess(x0, tg, turn, bend), x0, tg, r_target)
+                if any(np.array_equal(X0, t) for t in tried):
+                    continue
+                tried.append(X0)
                 X = _sqp(
                     lambda x, hs: self.leader_fd(x, hs, x0, tg, r_target),
                     X0,

@@ -314,6 +314,30 @@ def test_turnaround_plan_reaches_the_target_from_the_first_start(monkeypatch):
     )
 
 
+def test_turnaround_blocked_the_short_way_plans_the_long_way_round():
+    # formation_triangle's first turnaround (the virtual leader at the target 8 m north,
+    # heading 27 deg west of north, back to the start): the short way round (left) leads the
+    # hull over the no-fly zone at (6.5, -2.5) m.  With only the greedy start and its two bends
+    # every start ended infeasible (hull clearance -0.18 m, the zone's constraint -0.63 m),
+    # the MPC followed that plan through the zone and the members, held off it by their own
+    # constraint, fell 4 m behind (offline visibility 95 %).  The forced turns of the
+    # multi-start include the long way round (right), which is feasible.
+    from gcs.config import load_scenario
+    from gcs.planners import runner
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[2]
+    cfg = load_scenario(root / "hil_configs" / "scenarios" / "formation_triangle.toml")
+    _, pl, *_ = runner.formation_inputs(cfg)
+    x0, tg = np.array([7.82, 0.57, -1.0, -0.48]), np.array([0.0, 0.0, -1.0])
+    X = pl.plan_leader(x0, tg, 0.5)
+    _, g = pl._leader_values(X, x0, tg, 0.5)
+    assert g.min() >= -1e-3  # in the target region, every hull constraint kept
+    ro = pl._leader_rollout(X[None], x0)
+    hull = pl.hull_clearance_of(ro.pos[0], ro.th[0], pl.sigma_of(ro.pos[0], ro.th[0]))
+    assert hull.min() >= pl.c_req - 0.05 - 1e-3
+    assert X[2 * pl.S] > 0  # it turns right: the long way round
+
+
 def _one(vertices, radius=0.0):
     obs = (
         [C.CircleObstacle(tuple(vertices), radius)]
