@@ -92,6 +92,12 @@ class MikroKopterScaling(_Model):
     nick_sign: Literal[-1, 1] = Field(-1, description="Nick stick = nick_sign * pitch * scale.")
     roll_sign: Literal[-1, 1] = Field(1, description="Roll stick = roll_sign * roll * scale.")
     yaw_sign: Literal[-1, 1] = Field(-1, description="Gier stick = yaw_sign * yaw rate * scale.")
+    error_feedback: bool = Field(
+        True,
+        description="Round the sticks with error feedback (each frame's rounding residual "
+        "added to the next, so the commands average to the exact set-point); false = plain "
+        "rounding.",
+    )
     config_bits: int = Field(
         0x03, ge=0, le=255, description="ExternControl Config byte (0x01 valid, 0x02 gas-add)."
     )

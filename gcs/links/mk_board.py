@@ -7,6 +7,8 @@ stabilises the attitude with its IMU.  This module does that mapping and keeps t
 - ``send_setpoint``: :class:`~gcs.types.AttitudeSetpoint` (rad, rad/s, thrust fraction) ->
   ExternControl stick units by :class:`gcs.config.MikroKopterScaling`
   (``stick = sign * stick_per_rad * angle``, ``gas = gas_min + thrust * (gas_max - gas_min)``),
+  rounded to integers with error feedback (:class:`StickRounding`: the sticks average to the
+  exact set-point over the frames),
   sent at once and then re-sent at ``keepalive_hz`` (>= 10 Hz; the FlightCtrl drops external
   control about 0.5 s after the last PC frame) with a frame counter 1..255 that the board echoes
   in ``B`` (0 is never used: the board does not confirm frame 0).
@@ -64,8 +66,41 @@ def _gas_range(scaling: MikroKopterScaling, layout: mk.ExternLayout) -> tuple[in
     return scaling.gas_min, scaling.gas_max
 
 
-def _stick(v: float) -> int:
-    return max(-127, min(127, round(v)))
+STICK_LIMIT = 127
+"""Nick, roll and gier are signed chars, used symmetrically (-127..127)."""
+
+
+class StickRounding:
+    """Round stick values to integers with error feedback (first-order noise shaping).
+
+    The ExternControl sticks are integers: one gas step is 1/255 of full thrust in the legacy
+    layout and 1/127 in 2.13's (0.8 % of thrust = 0.18 m/s^2 on the paper's 1.3 kg / 30 N MAV,
+    what eq. 9's ``L_P = 0.25`` asks for at a 3 cm height error), one nick/roll step 0.24 deg.
+    Plain rounding turns every error smaller than half a step into nothing, so the height loop
+    limit-cycles through a dead band of a few cm.  Here each frame sends
+    ``q_k = round(v_k + r_{k-1})`` and keeps the residual ``r_k = v_k + r_{k-1} - q_k``
+    (|r| <= 0.5): the commands average to the exact set-point, and the rounding error is pushed
+    to the frame rate (>= 20 Hz), far above the airframe's bandwidth.  A clamped value resets
+    its residual (no windup at the stick limits).  Documented choice (docs/ONBOARD.md
+    "Stick rounding"); ``MikroKopterScaling.error_feedback = false`` gives plain rounding.
+    """
+
+    def __init__(self, n: int = 4) -> None:
+        self.residual = [0.0] * n
+
+    def reset(self) -> None:
+        self.residual = [0.0] * len(self.residual)
+
+    def round(self, k: int, v: float, lo: int, hi: int) -> int:
+        """The integer to send for channel ``k``'s value ``v`` within ``[lo, hi]``."""
+        want = v + self.residual[k]
+        q = max(lo, min(hi, round(want)))
+        self.residual[k] = want - q if lo <= want <= hi else 0.0
+        return q
+
+
+def _plain(k: int, v: float, lo: int, hi: int) -> int:
+    return max(lo, min(hi, round(v)))
 
 
 def setpoint_to_extern(
@@ -74,18 +109,24 @@ def setpoint_to_extern(
     layout: mk.ExternLayout,
     frame_id: int = 0,
     config: int | None = None,
+    rounding: StickRounding | None = None,
 ) -> mk.ExternControl:
-    """Map a setpoint (rad, rad/s, thrust 0..1) to ExternControl stick units (clamped)."""
+    """Map a setpoint (rad, rad/s, thrust 0..1) to ExternControl stick units (clamped).
+
+    rounding: the link's :class:`StickRounding` (error feedback); ``None`` = plain rounding.
+    """
     lo, hi = _gas_range(scaling, layout)
     thrust = min(1.0, max(0.0, float(sp.thrust))) if math.isfinite(sp.thrust) else 0.0
     vals = [sp.pitch_rad, sp.roll_rad, sp.yaw_rate_rad_s]
     if not all(math.isfinite(v) for v in vals):
         raise UsageError(f"setpoint has a non-finite value: {sp}")
+    rnd = rounding.round if rounding is not None else _plain
+    lim = STICK_LIMIT
     return mk.ExternControl(
-        nick=_stick(scaling.nick_sign * scaling.stick_per_rad * sp.pitch_rad),
-        roll=_stick(scaling.roll_sign * scaling.stick_per_rad * sp.roll_rad),
-        yaw=_stick(scaling.yaw_sign * scaling.yaw_stick_per_rad_s * sp.yaw_rate_rad_s),
-        gas=round(lo + thrust * (hi - lo)),
+        nick=rnd(0, scaling.nick_sign * scaling.stick_per_rad * sp.pitch_rad, -lim, lim),
+        roll=rnd(1, scaling.roll_sign * scaling.stick_per_rad * sp.roll_rad, -lim, lim),
+        yaw=rnd(2, scaling.yaw_sign * scaling.yaw_stick_per_rad_s * sp.yaw_rate_rad_s, -lim, lim),
+        gas=rnd(3, lo + thrust * (hi - lo), lo, hi),
         frame_id=frame_id,
         config=scaling.config_bits if config is None else config,
     )
@@ -224,6 +265,7 @@ class MikroKopterBoard:
         self._debug: mk.DebugData | None = None
         self._last_rx: float | None = None
         self._setpoint: AttitudeSetpoint | None = None
+        self._rounding = StickRounding() if self.scaling.error_feedback else None
         self._frame_id = 0
         self._sent_at: dict[int, float] = {}
         self._next_keepalive = 0.0
@@ -413,7 +455,9 @@ class MikroKopterBoard:
     def _send_setpoint_locked(self) -> None:
         assert self._setpoint is not None
         fid = self._next_frame_id()
-        ec = setpoint_to_extern(self._setpoint, self.scaling, self.layout, fid)
+        ec = setpoint_to_extern(
+            self._setpoint, self.scaling, self.layout, fid, rounding=self._rounding
+        )
         now = self.clock.now()
         self._send(ec.frame(self.layout, self.address))
         self._sent_at[fid] = now

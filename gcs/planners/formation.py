@@ -814,8 +814,9 @@ class FormationPlanner:
             if dh != self.delta_hi:
                 self.delta_hi, self._lb = dh, None
             # the greedy pursuit first; if its optimum is infeasible (a local solver started
-            # straight at an obstacle may stay behind it) also starts bending to each side,
-            # keeping the best feasible result
+            # straight at an obstacle may stay behind it) the next of ``initial_starts``:
+            # bending to each side, then the first turn forced right and left (the long way
+            # round); the first feasible result is kept, else the least infeasible
             best, tried = None, []
             for turn, bend in self.initial_starts:
                 X0 = self.reach_target(self.initial_guess(x0, tg, turn, bend), x0, tg, r_target)

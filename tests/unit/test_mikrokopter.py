@@ -261,6 +261,7 @@ from gcs.clock import SimClock  # noqa: E402
 from gcs.config import MikroKopterScaling  # noqa: E402
 from gcs.links.mk_board import (  # noqa: E402
     MikroKopterBoard,
+    StickRounding,
     debug_to_telemetry,
     extern_to_setpoint,
     parse_link,
@@ -307,6 +308,40 @@ def test_stick_signs_and_saturation():
     assert (big.roll, big.nick, big.gas) == (127, 127, 0)
     with pytest.raises(Exception, match="non-finite"):
         setpoint_to_extern(AttitudeSetpoint(float("nan"), 0, 0, 0), sc, mk.ExternLayout.LEGACY)
+
+
+@given(st.floats(-0.2, 0.2), st.floats(0.2, 0.7), st.sampled_from(list(mk.ExternLayout)))
+def test_error_feedback_rounding_averages_to_the_setpoint(pitch, thrust, layout):
+    """Over n frames the sent sticks sum to n x the exact value within one step (plain
+    rounding is off by n x its rounding error), and each frame is within one step."""
+    sc = MikroKopterScaling()
+    rnd = StickRounding()
+    sp = AttitudeSetpoint(0.0, pitch, 0.0, thrust)
+    n = 200
+    ecs = [setpoint_to_extern(sp, sc, layout, rounding=rnd) for _ in range(n)]
+    lo, hi = 0, (255 if layout == mk.ExternLayout.LEGACY else 127)
+    gas_exact = lo + thrust * (hi - lo)
+    nick_exact = sc.nick_sign * sc.stick_per_rad * pitch
+    assert abs(sum(e.gas for e in ecs) - n * gas_exact) <= 1.0
+    assert abs(sum(e.nick for e in ecs) - n * nick_exact) <= 1.0
+    assert all(abs(e.gas - gas_exact) < 1.0 and abs(e.nick - nick_exact) < 1.0 for e in ecs)
+    plain = setpoint_to_extern(sp, sc, layout)
+    assert plain.gas == round(gas_exact) and plain.nick == round(nick_exact)
+
+
+def test_error_feedback_rounding_resets_at_the_limits():
+    sc = MikroKopterScaling()
+    rnd = StickRounding()
+    for _ in range(50):  # far beyond full stick: clamped, no residual builds up
+        ec = setpoint_to_extern(
+            AttitudeSetpoint(0, 1.0, 0, 1.5), sc, mk.ExternLayout.LEGACY, rounding=rnd
+        )
+        assert (ec.nick, ec.gas) == (-127, 255)
+    assert rnd.residual[0] == 0.0 and rnd.residual[3] == 0.0
+    ec = setpoint_to_extern(
+        AttitudeSetpoint(0, 0.0, 0, 0.5), sc, mk.ExternLayout.LEGACY, rounding=rnd
+    )
+    assert ec.nick == 0 and ec.gas in (127, 128)
 
 
 def test_debug_telemetry_mapping_roundtrip():
