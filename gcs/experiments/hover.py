@@ -792,8 +792,13 @@ def write_traces_csv(path: Path, traces: list[VehicleTrace]) -> Path:
 
 def chain_setup(n: int, base: VehicleConfig, layout: str = "chain"):
     """``n`` MAVs for the process benchmark.  ``chain``: in a line 2.5 m apart, the first
-    holding a static pattern, MAV k following MAV k-1 (each camera sees every pattern ahead);
-    ``row``: side by side 3 m apart, each holding its own static pattern (one pattern in view)."""
+    holding a static pattern, MAV k following MAV k-1 (each camera sees every pattern ahead)
+    with its height held on the sonar (``;height=``, as the paper's following flights, Sect. 5:
+    "the elevation ... is fixed for both MAVs based on the feedback from the sonar"; with the
+    height relative to the neighbour, the 10-MAV chain passed a take-off overshoot of 0.1 m on
+    amplified ~1.3x per vehicle, the last ones climbing to 3-5 m and dropping to the ground —
+    docs/ONBOARD.md "Chains and height"); ``row``: side by side 3 m apart, each holding its own
+    static pattern (one pattern in view)."""
     vs, static = [], []
     if layout == "chain":
         x_front = 2.5 * n
@@ -801,7 +806,9 @@ def chain_setup(n: int, base: VehicleConfig, layout: str = "chain"):
         off = f"{DIST_M},0,{PATTERN_ON_BODY_M[2]:g}"
         for k in range(1, n + 1):
             tgt = (
-                f"pattern:0@{DIST_M + 0.1},0,0" if k == 1 else f"pattern:{10 + k - 1}@{off};moving"
+                f"pattern:0@{DIST_M + 0.1},0,0"
+                if k == 1
+                else f"pattern:{10 + k - 1}@{off};moving;height={HEIGHT_M:g}"
             )
             role = "leader" if k == 1 else f"follower-{k - 1}"
             cfg = _vehicle(base, f"mav{k}", k, 10 + k)

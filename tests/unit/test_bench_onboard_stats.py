@@ -43,3 +43,20 @@ def test_cpu_summary_per_frame_of_each_part():
     assert c["sim_main_ms"] == 1.0  # 0.3 cores over the wall time of 0.6 cores of 2 ms frames
     assert (c["onboard_ms_min"], c["onboard_ms_median"], c["onboard_ms_max"]) == (2.0, 2.2, 2.4)
     assert c["cores"]["total"] == 1.5
+
+
+def test_chain_followers_hold_the_sonar_height_and_follow_the_one_ahead():
+    """The benchmark chain: MAV 1 holds the static pattern with a relative z; MAV k follows
+    MAV k-1's pattern with its height on the sonar (docs/ONBOARD.md "Chains and height")."""
+    from gcs.config import load_vehicle
+    from gcs.experiments.hover import HEIGHT_M, chain_setup
+    from gcs.onboard.targets import PatternHold, parse_target
+
+    base = load_vehicle("hil_configs/vehicles/mk1.toml")
+    vs, static = chain_setup(4, base)
+    tg = [parse_target(v.target) for v in vs]
+    assert all(isinstance(t, PatternHold) for t in tg)
+    assert tg[0].pattern_id == static[0]["id"] and tg[0].height_m is None
+    for k in range(1, 4):
+        assert tg[k].height_m == HEIGHT_M and tg[k].moving
+        assert tg[k].pattern_id == vs[k - 1].cfg.pattern.id
