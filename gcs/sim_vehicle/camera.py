@@ -991,56 +991,147 @@ _CUBE = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1
 """The 8 corners of the cube [-1, 1]^3 (occluder bounding boxes)."""
 
 
-def _scene_arrays(
+_GEOMETRY_PARAMS: dict[int, tuple[PatternGeometry, tuple[float, ...]]] = {}
+
+
+def _geometry_params(g: PatternGeometry) -> tuple[float, ...]:
+    """(rp, ro, rp^2, ro^2, ri^2, code r0^2, code r1^2) of a pattern layout [m, m^2]: paper,
+    outer and inner ring radii and the code annulus (the squared radii of an object row).
+    Cached by object identity (hashing the frozen dataclass costs more than the arithmetic)."""
+    hit = _GEOMETRY_PARAMS.get(id(g))
+    if hit is not None and hit[0] is g:
+        return hit[1]
+    if len(_GEOMETRY_PARAMS) > 256:
+        _GEOMETRY_PARAMS.clear()
+    params = _geometry_params_of(g)
+    _GEOMETRY_PARAMS[id(g)] = (g, params)
+    return params
+
+
+def _geometry_params_of(g: PatternGeometry) -> tuple[float, ...]:
+    assert g.inner_diameter_m is not None and g.code_r0 is not None and g.code_r1 is not None
+    ro = 0.5 * g.outer_diameter_m
+    rp = (0.5 + g.margin) * g.outer_diameter_m
+    return (rp, ro, rp * rp, ro * ro, (0.5 * g.inner_diameter_m) ** 2, (g.code_r0 * ro) ** 2,
+            (g.code_r1 * ro) ** 2)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _scene_kernel(pt, pR, pgp, pcode, minv, mok, outline, occ, occ_pts, K, dist, w, h, r_limit,
+                  bx0, bx1, by0, by1, white, black, back, fmax, full_px):  # fmt: skip
+    """Object rows, code words, pixel rects and full-supersample flags of a whole scene in one
+    compiled call (what :func:`_scene_arrays` documents); objects outside the image dropped.
+
+    Patterns: centres ``pt`` (P, 3), rotations ``pR`` (P, 3, 3), :func:`_geometry_params`
+    rows ``pgp`` (P, 7), code words, ``minv`` (P, 9) the inverse of [R_x R_y t] where ``mok``,
+    paper outlines ``outline`` (P, 48, 3).  Occluders: finished rows ``occ`` (Q, _NPAR), the
+    box corners ``occ_pts`` (Q, 8, 3) (a sphere's corners are made here).  No fast-math: every
+    value is the float operation of the per-object code it replaced (bit-identical rows)."""
+    npat = pt.shape[0]
+    nocc = occ.shape[0]
+    m = npat + nocc
+    objs = np.zeros((m, _NPAR))
+    codes = np.zeros(m, np.int64)
+    rects = np.zeros((m, 4), np.int64)
+    full = np.zeros(m, np.bool_)
+    n = 0
+    for p in range(npat):
+        st, v0, v1, u0, u1 = _bbox_kernel(
+            outline[p], K, dist, w, h, r_limit, bx0, bx1, by0, by1, 2.0
+        )
+        if st == 0:
+            continue
+        objs[n, 0] = _RING
+        for k in range(3):
+            objs[n, 1 + k] = pt[p, k]
+            objs[n, 4 + k] = pR[p, k, 0]
+            objs[n, 7 + k] = pR[p, k, 1]
+            objs[n, 10 + k] = pR[p, k, 2]
+        for k in range(5):
+            objs[n, 13 + k] = pgp[p, 2 + k]
+        objs[n, 18] = white
+        objs[n, 19] = black
+        objs[n, 20] = back
+        if mok[p]:
+            for k in range(9):
+                objs[n, 21 + k] = minv[p, k]
+            objs[n, 30] = 1.0
+        z = max(pt[p, 2], 1e-6)
+        size_px = 2 * pgp[p, 1] * fmax / z
+        full[n] = size_px < full_px
+        objs[n, 31] = 1.0 if size_px >= _ANALYTIC_CODE_EDGES_PX else 0.0
+        codes[n] = pcode[p]
+        rects[n, 0], rects[n, 1], rects[n, 2], rects[n, 3] = v0, v1, u0, u1
+        n += 1
+    pts = np.empty((8, 3))
+    for q in range(nocc):
+        if occ[q, 0] == _SPHERE:
+            r = occ[q, 4]
+            for j in range(8):
+                for k in range(3):
+                    pts[j, k] = occ[q, 1 + k] + r * _CUBE[j, k]
+        else:
+            pts[:, :] = occ_pts[q]
+        st, v0, v1, u0, u1 = _bbox_kernel(pts, K, dist, w, h, r_limit, bx0, bx1, by0, by1, 2.0)
+        if st == 0:
+            continue
+        objs[n, :] = occ[q]
+        rects[n, 0], rects[n, 1], rects[n, 2], rects[n, 3] = v0, v1, u0, u1
+        n += 1
+    return objs[:n], codes[:n], rects[:n], full[:n]
+
+
+def _scene_arrays_packed(
     camera: CameraModel,
     umap: UndistortionMap,
-    patterns: Sequence[PatternPose],
-    occluders: Sequence[Sphere | Box],
+    pat_t: np.ndarray,
+    pat_R: np.ndarray,
+    pat_gp: np.ndarray,
+    pat_codes: np.ndarray,
+    occ_rows: np.ndarray,
+    occ_pts: np.ndarray,
     options: RenderOptions,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    rows, codes, rects, full = [], [], [], []
-    for p in patterns:
-        g = p.geometry
-        assert g.inner_diameter_m is not None and g.code_r0 is not None and g.code_r1 is not None
-        ro = 0.5 * g.outer_diameter_m
-        rp = (0.5 + g.margin) * g.outer_diameter_m
-        ring = p.t + rp * (_CIRCLE_XY @ p.R[:, :2].T)
-        rect = _normalized_bbox(camera, umap, ring)
-        if rect is None:
-            continue
-        row = np.zeros(_NPAR)
-        row[0] = _RING
-        row[1:4] = p.t
-        row[4:7] = p.R[:, 0]
-        row[7:10] = p.R[:, 1]
-        row[10:13] = p.R[:, 2]
-        row[13] = rp * rp
-        row[14] = ro * ro
-        row[15] = (0.5 * g.inner_diameter_m) ** 2
-        row[16] = (g.code_r0 * ro) ** 2
-        row[17] = (g.code_r1 * ro) ** 2
-        row[18], row[19], row[20] = options.white, options.black, options.back
-        M = np.stack([p.R[:, 0], p.R[:, 1], p.t], axis=1)  # [px, py, 1] ~ M^-1 (x, y, 1)
-        if abs(np.linalg.det(M)) > 1e-9:
-            row[21:30] = np.linalg.inv(M).ravel()
-            row[30] = 1.0
-        rows.append(row)
-        codes.append(0 if p.pattern_id is None else code_word(p.pattern_id))
-        rects.append(rect)
-        z = max(float(p.t[2]), 1e-6)
-        size_px = 2 * ro * max(camera.fx, camera.fy) / z
-        full.append(size_px < options.full_supersample_px)
-        row[31] = 1.0 if size_px >= _ANALYTIC_CODE_EDGES_PX else 0.0
-    for occ in occluders:
-        row = np.zeros(_NPAR)
-        c = np.asarray(occ.center, dtype=np.float64)
+    """:func:`_scene_arrays` of a scene given as arrays (see :func:`_scene_kernel`): the
+    patterns' outlines and ring inverses by batched numpy (the same per-matrix kernels as one
+    call each), the rest in one compiled call."""
+    npat = pat_t.shape[0]
+    if npat:
+        # outline: the paper circle (a 48-gon around it) t + rp (cos, sin) @ R[:, :2]^T
+        outline = pat_t[:, None, :] + pat_gp[:, 0, None, None] * (
+            _CIRCLE_XY @ pat_R[:, :, :2].transpose(0, 2, 1)
+        )
+        M = np.stack(
+            [pat_R[:, :, 0], pat_R[:, :, 1], pat_t], axis=2
+        )  # [px, py, 1] ~ M^-1 (x, y, 1)
+        ok = np.abs(np.linalg.det(M)) > 1e-9
+        minv = np.zeros((npat, 9))
+        if ok.any():
+            minv[ok] = np.linalg.inv(M[ok]).reshape(-1, 9)
+    else:
+        outline, ok, minv = np.zeros((0, 1, 3)), np.zeros(0, np.bool_), np.zeros((0, 9))
+    return _scene_kernel(
+        pat_t, pat_R, pat_gp, pat_codes, minv, ok, outline, occ_rows, occ_pts,
+        camera.K, camera.dist, camera.width, camera.height, umap.r_limit, *umap.xy_box,
+        float(options.white), float(options.black), float(options.back),
+        float(max(camera.fx, camera.fy)), float(options.full_supersample_px),
+    )  # fmt: skip
+
+
+def _occluder_arrays(occluders: Sequence[Sphere | Box]) -> tuple[np.ndarray, np.ndarray]:
+    """Object rows (Q, _NPAR) of ``occluders`` and their boxes' corners (Q, 8, 3) (zero for
+    spheres: :func:`_scene_kernel` makes theirs)."""
+    q = len(occluders)
+    rows = np.zeros((q, _NPAR))
+    pts = np.zeros((q, 8, 3))
+    spheres: list[tuple[float, ...]] = []
+    for j, occ in enumerate(occluders):
         if isinstance(occ, Sphere):
-            row[0] = _SPHERE
-            row[1:4] = c
-            row[4] = occ.radius
-            row[5] = occ.level
-            corners = c + occ.radius * _CUBE
+            cx, cy, cz = occ.center
+            spheres.append((j, _SPHERE, cx, cy, cz, occ.radius, occ.level))
         elif isinstance(occ, Box):
+            row = rows[j]
+            c = np.asarray(occ.center, dtype=np.float64)
             Rb = np.eye(3) if occ.R is None else np.asarray(occ.R, dtype=np.float64)
             he = np.asarray(occ.half_extents, dtype=np.float64)
             row[0] = _BOX
@@ -1048,24 +1139,41 @@ def _scene_arrays(
             row[4:13] = Rb.T.ravel()  # rows of R^T = box axes in the camera frame
             row[13:16] = he
             row[16] = occ.level
-            corners = c + (_CUBE * he) @ Rb.T
+            pts[j] = c + (_CUBE * he) @ Rb.T
         else:
             raise TypeError(f"occluder must be a Sphere or a Box, got {type(occ).__name__}")
-        rect = _normalized_bbox(camera, umap, corners)
-        if rect is None:
-            continue
-        rows.append(row)
-        codes.append(0)
-        rects.append(rect)
-        full.append(False)
-    if not rows:
-        return (np.zeros((0, _NPAR)), np.zeros(0, np.int64), np.zeros((0, 4), np.int64),
-                np.zeros(0, np.bool_))  # fmt: skip
-    return (
-        np.array(rows),
-        np.array(codes, dtype=np.int64),
-        np.array(rects, dtype=np.int64),
-        np.array(full, dtype=np.bool_),
+    if spheres:
+        sp = np.array(spheres, dtype=np.float64)
+        rows[sp[:, 0].astype(np.int64), :6] = sp[:, 1:]  # type, centre, radius, grey level
+    return rows, pts
+
+
+def _scene_arrays(
+    camera: CameraModel,
+    umap: UndistortionMap,
+    patterns: Sequence[PatternPose],
+    occluders: Sequence[Sphere | Box],
+    options: RenderOptions,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The renderer's object rows (_NPAR columns), code words, pixel rects and full-supersample
+    flags of the patterns (first, in order) and then the occluders (in order) in the image.
+
+    Built for the whole scene at once (:func:`_scene_arrays_packed`): each value is the float
+    operation of the former per-object loop (tests/unit/test_render.py keeps that loop as the
+    reference and checks the arrays are bit-identical)."""
+    if patterns:
+        pat_t = np.array([p.t for p in patterns], dtype=np.float64)
+        pat_R = np.array([p.R for p in patterns], dtype=np.float64)
+        pat_gp = np.array([_geometry_params(p.geometry) for p in patterns])
+        pat_codes = np.array(
+            [0 if p.pattern_id is None else code_word(p.pattern_id) for p in patterns], np.int64
+        )
+    else:
+        pat_t, pat_R = np.zeros((0, 3)), np.zeros((0, 3, 3))
+        pat_gp, pat_codes = np.zeros((0, 7)), np.zeros(0, np.int64)
+    occ_rows, occ_pts = _occluder_arrays(occluders)
+    return _scene_arrays_packed(
+        camera, umap, pat_t, pat_R, pat_gp, pat_codes, occ_rows, occ_pts, options
     )
 
 
@@ -1220,10 +1328,9 @@ def _finish_frame(
     if blur_regions is not None and illum is None and options.shot_noise == 0:
         sigma2 = float(options.noise_std) ** 2
         rad = math.ceil(3.0 * options.blur_sigma) if options.blur_sigma > 0 else 0
-        rects = np.array(
-            [[r[0] - rad, r[1] + rad, r[2] - rad, r[3] + rad] for r in blur_regions],
-            dtype=np.int64,
-        ).reshape(-1, 4)
+        rects = np.array(blur_regions, dtype=np.int64).reshape(-1, 4) + np.array(
+            [-rad, rad, -rad, rad], dtype=np.int64
+        )
         flat = out.reshape(-1)
         if noisy:
             fb = _flat_bank(float(np.float32(options.background)), sigma2, sign)
@@ -1293,7 +1400,7 @@ def render(
     objs, codes, rects, full = _scene_arrays(camera, umap, patterns, occluders, options)
     ss = max(1, int(options.supersample))
     _render_objects(canvas, umap.xy, umap.jac, rects, objs, codes, full, ss)
-    regions.extend([list(map(int, r)) for r in rects])
+    regions.extend(rects.tolist())
     blur_regions = None if options.background_image is not None else regions
     return _finish_frame(camera, canvas, options, rng, blur_regions)
 

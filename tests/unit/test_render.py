@@ -318,3 +318,115 @@ def test_flat_background_fast_finish_gives_the_full_pass_pixels(opts):
         )  # blur_regions None: every pixel through _finish
         np.testing.assert_array_equal(fast, slow)
         assert (fast != fast[0, 0]).any()
+
+
+def _scene_arrays_reference(camera, umap, patterns, occluders, options):
+    """The renderer's former per-object scene builder (before the batched one of 2026-12-23),
+    kept verbatim as the reference the batched :func:`C._scene_arrays` must match bit for bit."""
+    import gcs.sim_vehicle.camera as C
+    from gcs.vision.pattern import code_word
+
+    rows, codes, rects, full = [], [], [], []
+    for p in patterns:
+        g = p.geometry
+        ro = 0.5 * g.outer_diameter_m
+        rp = (0.5 + g.margin) * g.outer_diameter_m
+        ring = p.t + rp * (C._CIRCLE_XY @ p.R[:, :2].T)
+        rect = C._normalized_bbox(camera, umap, ring)
+        if rect is None:
+            continue
+        row = np.zeros(C._NPAR)
+        row[0] = C._RING
+        row[1:4] = p.t
+        row[4:7] = p.R[:, 0]
+        row[7:10] = p.R[:, 1]
+        row[10:13] = p.R[:, 2]
+        row[13] = rp * rp
+        row[14] = ro * ro
+        row[15] = (0.5 * g.inner_diameter_m) ** 2
+        row[16] = (g.code_r0 * ro) ** 2
+        row[17] = (g.code_r1 * ro) ** 2
+        row[18], row[19], row[20] = options.white, options.black, options.back
+        M = np.stack([p.R[:, 0], p.R[:, 1], p.t], axis=1)
+        if abs(np.linalg.det(M)) > 1e-9:
+            row[21:30] = np.linalg.inv(M).ravel()
+            row[30] = 1.0
+        rows.append(row)
+        codes.append(0 if p.pattern_id is None else code_word(p.pattern_id))
+        rects.append(rect)
+        z = max(float(p.t[2]), 1e-6)
+        size_px = 2 * ro * max(camera.fx, camera.fy) / z
+        full.append(size_px < options.full_supersample_px)
+        row[31] = 1.0 if size_px >= C._ANALYTIC_CODE_EDGES_PX else 0.0
+    for occ in occluders:
+        row = np.zeros(C._NPAR)
+        c = np.asarray(occ.center, dtype=np.float64)
+        if isinstance(occ, Sphere):
+            row[0] = C._SPHERE
+            row[1:4] = c
+            row[4] = occ.radius
+            row[5] = occ.level
+            corners = c + occ.radius * C._CUBE
+        else:
+            Rb = np.eye(3) if occ.R is None else np.asarray(occ.R, dtype=np.float64)
+            he = np.asarray(occ.half_extents, dtype=np.float64)
+            row[0] = C._BOX
+            row[1:4] = c
+            row[4:13] = Rb.T.ravel()
+            row[13:16] = he
+            row[16] = occ.level
+            corners = c + (C._CUBE * he) @ Rb.T
+        rect = C._normalized_bbox(camera, umap, corners)
+        if rect is None:
+            continue
+        rows.append(row)
+        codes.append(0)
+        rects.append(rect)
+        full.append(False)
+    if not rows:
+        return (np.zeros((0, C._NPAR)), np.zeros(0, np.int64), np.zeros((0, 4), np.int64),
+                np.zeros(0, np.bool_))  # fmt: skip
+    return (np.array(rows), np.array(codes, dtype=np.int64), np.array(rects, dtype=np.int64),
+            np.array(full, dtype=np.bool_))  # fmt: skip
+
+
+def test_batched_scene_arrays_are_bit_identical_to_the_per_object_builder():
+    import gcs.sim_vehicle.camera as C
+
+    rng = np.random.default_rng(3)
+    umap = undistortion_map(CAM)
+    geos = [G, PatternGeometry(0.12, 0.05), PatternGeometry(0.3, margin=0.3)]
+    opts = RenderOptions(white=221.0, black=13.0, back=190.0, full_supersample_px=15.0)
+    kinds = set()
+    for _ in range(60):
+        pats = []
+        for _ in range(int(rng.integers(0, 8))):
+            # in front, beside, behind the camera and edge-on ones (det of [R_x R_y t] ~ 0)
+            t = rng.uniform([-3, -2, -1], [3, 2, 12])
+            R = facing_rotation(*rng.uniform([-3, 0, -3], [3, 1.6, 3]))
+            if rng.random() < 0.15:  # edge-on: the centre in the printed plane
+                t[2] = abs(t[2]) + 1.0
+                x = t / np.linalg.norm(t)
+                n = np.cross(x, rng.normal(size=3))
+                n /= np.linalg.norm(n)
+                R = np.column_stack([x, np.cross(n, x), n])
+            pid = None if rng.random() < 0.2 else int(rng.integers(0, 71))
+            pats.append(PatternPose(geos[int(rng.integers(0, 3))], pid, R, t))
+        occ: list = []
+        for _ in range(int(rng.integers(0, 6))):
+            c = tuple(rng.uniform([-3, -2, -1], [3, 2, 12]))
+            if rng.random() < 0.6:
+                occ.append(Sphere(c, float(rng.uniform(0.05, 0.5)), float(rng.uniform(0, 255))))
+            else:
+                Rb = None if rng.random() < 0.3 else facing_rotation(*rng.uniform(-2, 2, 3))
+                occ.append(Box(c, tuple(rng.uniform(0.05, 1.0, 3)), Rb, float(rng.uniform(0, 99))))
+        got = C._scene_arrays(CAM, umap, pats, occ, opts)
+        ref = _scene_arrays_reference(CAM, umap, pats, occ, opts)
+        for a, b in zip(got, ref, strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape
+            assert a.tobytes() == b.tobytes()
+        kinds.update(int(k) for k in got[0][:, 0])
+        kinds.update(f"full{int(f)}" for f in got[3])
+        kinds.update("edge-on" for r in got[0] if r[0] == 0 and r[30] == 0)
+    # the sample covered rings, spheres, boxes, small and large rings, and edge-on rings
+    assert {0, 1, 2, "full0", "full1", "edge-on"} <= kinds
