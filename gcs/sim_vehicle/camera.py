@@ -66,6 +66,7 @@ __all__ = [
     "random_clutter",
     "render",
     "render_chessboard",
+    "render_packed",
     "undistortion_map",
 ]
 
@@ -1118,6 +1119,58 @@ def _scene_arrays_packed(
     )  # fmt: skip
 
 
+@njit(cache=True, error_model="numpy")
+def _visible_kernel(t, tn, radius, fpx, min_px, zmin):
+    """(M,) bool: centre ``t[j]`` (camera frame) with ``z > 0.05`` and ``z > zmin``, projected
+    diameter ``2 radius[j] fpx / z >= min_px`` [px], and ``tn[j] <= radius[j]`` (``t @ nrm.T``,
+    the signed distances to the frustum's side planes): the camera stream's culling test
+    (gcs.sim_vehicle.camera_stream._visible) per element, the same float operations."""
+    m = t.shape[0]
+    out = np.zeros(m, np.bool_)
+    for j in range(m):
+        z = t[j, 2]
+        if not (z > 0.05 and z > zmin):
+            continue
+        if not (2.0 * radius[j] * fpx / z >= min_px):
+            continue
+        ok = True
+        for k in range(tn.shape[1]):
+            if not (tn[j, k] <= radius[j]):
+                ok = False
+        out[j] = ok
+    return out
+
+
+def sphere_rows(centers: np.ndarray, radius: float, level: float = Sphere.level) -> np.ndarray:
+    """Object rows (Q, _NPAR) of spheres of one ``radius`` [m] and grey ``level`` centred at
+    ``centers`` (Q, 3) in the camera frame: the rows :func:`_occluder_arrays` makes of the
+    :class:`Sphere` objects (their box corners are zero: :func:`_scene_kernel` makes them)."""
+    rows = np.zeros((centers.shape[0], _NPAR))
+    rows[:, 0] = _SPHERE
+    rows[:, 1:4] = centers
+    rows[:, 4] = radius
+    rows[:, 5] = level
+    return rows
+
+
+def box_rows(
+    centers: np.ndarray, R: np.ndarray, half: np.ndarray, level: float = Box.level
+) -> tuple[np.ndarray, np.ndarray]:
+    """Object rows (Q, _NPAR) and corners (Q, 8, 3) of boxes with centres ``centers`` (Q, 3),
+    one rotation ``R`` (box frame -> camera frame) and half extents ``half`` (Q, 3): what
+    :func:`_occluder_arrays` makes of ``Box(c, he, R)`` objects, value for value (the same
+    per-box matrix products, batched)."""
+    q = centers.shape[0]
+    rows = np.zeros((q, _NPAR))
+    rows[:, 0] = _BOX
+    rows[:, 1:4] = centers
+    rows[:, 4:13] = R.T.ravel()
+    rows[:, 13:16] = half
+    rows[:, 16] = level
+    pts = centers[:, None, :] + (_CUBE[None] * half[:, None, :]) @ R.T
+    return rows, pts.reshape(q, 8, 3)
+
+
 def _occluder_arrays(occluders: Sequence[Sphere | Box]) -> tuple[np.ndarray, np.ndarray]:
     """Object rows (Q, _NPAR) of ``occluders`` and their boxes' corners (Q, 8, 3) (zero for
     spheres: :func:`_scene_kernel` makes theirs)."""
@@ -1397,12 +1450,56 @@ def render(
         for c in clutter:
             e = c.radius_px * 1.42 + 2
             regions.append([int(c.v - e), int(c.v + e) + 2, int(c.u - e), int(c.u + e) + 2])
-    objs, codes, rects, full = _scene_arrays(camera, umap, patterns, occluders, options)
+    arrays = _scene_arrays(camera, umap, patterns, occluders, options)
+    return _render_scene(camera, umap, canvas, regions, arrays, options, rng)
+
+
+def _render_scene(
+    camera: CameraModel,
+    umap: UndistortionMap,
+    canvas: np.ndarray,
+    regions: list[list[int]],
+    arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    options: RenderOptions,
+    rng: np.random.Generator | None,
+) -> np.ndarray:
+    """Ray-cast the scene ``arrays`` (:func:`_scene_arrays`) into ``canvas`` and finish the
+    frame (``regions``: rects already drawn, e.g. clutter)."""
+    objs, codes, rects, full = arrays
     ss = max(1, int(options.supersample))
     _render_objects(canvas, umap.xy, umap.jac, rects, objs, codes, full, ss)
     regions.extend(rects.tolist())
     blur_regions = None if options.background_image is not None else regions
     return _finish_frame(camera, canvas, options, rng, blur_regions)
+
+
+def render_packed(
+    camera: CameraModel,
+    pat_t: np.ndarray,
+    pat_R: np.ndarray,
+    pat_gp: np.ndarray,
+    pat_codes: np.ndarray,
+    occ_rows: np.ndarray,
+    occ_pts: np.ndarray,
+    options: RenderOptions = RenderOptions(),
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """:func:`render` of a scene given as arrays instead of objects (the simulator's camera
+    stream builds them for all vehicles at once): pattern centres ``pat_t`` (P, 3) and
+    rotations ``pat_R`` (P, 3, 3) in the camera frame, their :func:`_geometry_params` rows
+    ``pat_gp`` (P, 7) and code words ``pat_codes`` (P,) (0: plain ring), occluder rows
+    ``occ_rows`` (Q, _NPAR) and box corners ``occ_pts`` (Q, 8, 3) (:func:`sphere_rows`,
+    :func:`box_rows`).  The same pixels as :func:`render` of the equivalent objects.  No
+    clutter (random clutter takes its ring ratios from the pattern objects: use :func:`render`)."""
+    if options.clutter:
+        raise ValueError("render_packed draws no clutter: use render()")
+    umap = undistortion_map(camera)
+    canvas = _background(camera, options)
+    regions: list[list[int]] = []
+    arrays = _scene_arrays_packed(
+        camera, umap, pat_t, pat_R, pat_gp, pat_codes, occ_rows, occ_pts, options
+    )
+    return _render_scene(camera, umap, canvas, regions, arrays, options, rng)
 
 
 def render_chessboard(

@@ -170,6 +170,19 @@ def _default_camera():
     return CameraModel.ideal(640, 480, math.radians(70.0))
 
 
+def _visible(
+    t: np.ndarray, radius: np.ndarray | float, nrm: np.ndarray, fpx: float, tn: np.ndarray
+) -> np.ndarray:
+    """(M,) bool for (M, 3) centres ``t`` in a camera frame: in front, large enough, inside the
+    frustum (outward side-plane normals ``nrm`` (4, 3), ``tn`` = ``t @ nrm.T``, focal length
+    ``fpx`` [px]; see :meth:`CameraRig.frustum`)."""
+    z = t[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        big = 2.0 * radius * fpx / np.where(z > 0.05, z, 1.0) >= MIN_OBJECT_PX
+    inside = (tn <= np.reshape(radius, (-1, 1))).all(axis=1)
+    return (z > 0.05) & big & inside
+
+
 @dataclass
 class CameraRig:
     """Every vehicle's camera and pattern, the static patterns and obstacle boxes: everything a
@@ -292,12 +305,7 @@ class CameraRig:
         t_pat, R_pat, r_pat = self._pattern_arrays()
 
         def visible(t: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
-            """(M,) bool for (M, 3) centres: in front, large enough, inside the frustum."""
-            z = t[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                big = 2.0 * radius * fpx / np.where(z > 0.05, z, 1.0) >= MIN_OBJECT_PX
-            inside = (t @ nrm.T <= np.reshape(radius, (-1, 1))).all(axis=1)
-            return (z > 0.05) & big & inside
+            return _visible(t, radius, nrm, fpx, t @ nrm.T)
 
         # pattern centres and body centres of every vehicle in the camera frame
         tp = (pos + np.einsum("nij,nj->ni", Rwb, t_pat) - cw) @ Rcw.T
@@ -325,6 +333,88 @@ class CameraRig:
                 occ.append(Box(tuple(tb_), tuple(half), Rcw))
         return pats, occ
 
+    def _packed_constants(self) -> tuple:
+        """Per-rig constants of :meth:`scene_packed`: carried patterns' geometry rows (N, 7)
+        and code words (N,); static patterns' positions (S, 3), rotations (S, 3, 3), paper
+        radii (S,), geometry rows (S, 7) and code words (S,); boxes' centres (B, 3), half
+        extents (B, 3) and half diagonals (B,)."""
+        a = self._frustum.get("packed")
+        if a is None:
+            from gcs.sim_vehicle.camera import _geometry_params_of
+            from gcs.vision.pattern import code_word
+
+            def params(items: list) -> tuple[np.ndarray, np.ndarray]:
+                gp = np.array([_geometry_params_of(g) for g, _ in items]).reshape(-1, 7)
+                codes = [0 if pid is None else code_word(pid) for _, pid in items]
+                return gp, np.array(codes, dtype=np.int64)
+
+            cgp, ccode = params([(p.geometry, p.pattern_id) for p in self.pats])
+            st = self.statics
+            sgp, scode = params([(g, sp.pattern_id) for g, sp in st])  # type: ignore[attr-defined]
+            spos = np.array([sp.position_m for _, sp in st], dtype=float).reshape(-1, 3)  # type: ignore[attr-defined]
+            sR = np.array([sp.R for _, sp in st], dtype=float).reshape(-1, 3, 3)  # type: ignore[attr-defined]
+            srs = np.array([(0.5 + g.margin) * g.outer_diameter_m for g, _ in st])  # type: ignore[attr-defined]
+            bc = np.array([c for c, _ in self.boxes], dtype=float).reshape(-1, 3)
+            bh = np.array([h for _, h in self.boxes], dtype=float).reshape(-1, 3)
+            bn = np.array([np.linalg.norm(h) for _, h in self.boxes])
+            a = self._frustum["packed"] = (cgp, ccode, spos, sR, srs, sgp, scode, bc, bh, bn)
+        return a
+
+    def scene_packed(self, i: int, pos: np.ndarray, att: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`scene` as the arrays of :func:`gcs.sim_vehicle.camera.render_packed`
+        (pattern centres, rotations, geometry rows, code words; occluder rows and box corners),
+        built without per-object Python objects.  Every value is the float operation of
+        :meth:`scene` + the renderer's object-to-array step (the same per-object matrix
+        products, batched; tests/unit/test_camera_stream.py checks it bit for bit), so the
+        pixels are the same."""
+        from gcs.sim_vehicle.camera import Sphere, _visible_kernel, box_rows, sphere_rows
+
+        pos = np.asarray(pos, dtype=float)
+        Rwb = rotations_zyx(np.asarray(att, dtype=float))
+        c = self.cams[i]
+        Rwc = Rwb[i] @ c.R_body_cam
+        cw = pos[i] + Rwb[i] @ c.t_body_cam
+        Rcw = Rwc.T
+        nrm, fpx = self.frustum(i)
+        t_pat, R_pat, r_pat = self._pattern_arrays()
+        cgp, ccode, spos, sR, srs, sgp, scode, bc, bh, bn = self._packed_constants()
+        r_body = np.full(pos.shape[0], BODY_RADIUS_M)
+
+        tp = (pos + np.einsum("nij,nj->ni", Rwb, t_pat) - cw) @ Rcw.T
+        tb = (pos - cw) @ Rcw.T
+        # scene()'s _visible per element (the products t @ nrm.T as there)
+        vis_p = _visible_kernel(tp, tp @ nrm.T, r_pat, fpx, MIN_OBJECT_PX, 0.05)
+        vis_b = _visible_kernel(tb, tb @ nrm.T, r_body, fpx, MIN_OBJECT_PX, BODY_RADIUS_M)
+        vis_p[i] = vis_b[i] = False
+        jp = np.flatnonzero(vis_p)
+        pat_t = [tp[jp]]
+        pat_R = [(Rcw @ Rwb[jp]) @ R_pat[jp]]
+        pat_gp, pat_codes = [cgp[jp]], [ccode[jp]]
+        if spos.shape[0]:
+            # scene() takes one static at a time: stacked products (the same per-item kernels)
+            ts = np.matmul(Rcw, (spos - cw)[:, :, None])[:, :, 0]
+            tsn = np.matmul(ts[:, None], nrm.T)[:, 0]
+            js = np.flatnonzero(_visible_kernel(ts, tsn, srs, fpx, MIN_OBJECT_PX, 0.05))
+            pat_t.append(ts[js])
+            pat_R.append(Rcw @ sR[js])
+            pat_gp.append(sgp[js])
+            pat_codes.append(scode[js])
+        occ_rows = [sphere_rows(tb[vis_b], BODY_RADIUS_M, Sphere.level)]
+        occ_pts = [np.zeros((occ_rows[0].shape[0], 8, 3))]
+        if bc.shape[0]:
+            tbx = np.matmul(Rcw, (bc - cw)[:, :, None])[:, :, 0]  # per-box Rcw @ v
+            kb = tbx[:, 2] + bn > 0.05
+            rows, pts = box_rows(tbx[kb], Rcw, bh[kb])
+            occ_rows.append(rows)
+            occ_pts.append(pts)
+
+        def cat(parts: list[np.ndarray]) -> np.ndarray:
+            return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+        return (
+            cat(pat_t), cat(pat_R), cat(pat_gp), cat(pat_codes), cat(occ_rows), cat(occ_pts)
+        )  # fmt: skip
+
     def frame_rng(self, i: int, k: int) -> np.random.Generator:
         """The noise generator of vehicle i's exposure k (module docstring, determinism)."""
         return np.random.default_rng([self.seed, 0xCA3, self.sysids[i], k])
@@ -333,11 +423,11 @@ class CameraRig:
         self, i: int, pos: np.ndarray, att: np.ndarray, k: int, occlusion: float = 0.0
     ) -> np.ndarray:
         """Vehicle i's exposure k of the state (pos, att): an HxW uint8 grey image."""
-        from gcs.sim_vehicle.camera import render
+        from gcs.sim_vehicle.camera import render_packed
 
-        pats, occ = self.scene(i, pos, att)
+        arrays = self.scene_packed(i, pos, att)
         cam = self.cams[i].camera
-        img = render(cam, pats, self.options(), self.frame_rng(i, k), occluders=occ)
+        img = render_packed(cam, *arrays, self.options(), self.frame_rng(i, k))
         if occlusion > 0:
             img[round(img.shape[0] * (1 - occlusion)) :, :] = 40
         return img

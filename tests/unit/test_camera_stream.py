@@ -145,3 +145,47 @@ def test_worker_loop_renders_the_same_bytes_as_inline_from_a_pickled_rig():
         parent.send(None)
         th.join(10)
     assert not th.is_alive()
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_packed_scene_is_bit_identical_to_the_object_scene(seed):
+    """CameraRig.scene_packed (arrays straight to the renderer) against scene() + the
+    renderer's object-to-array step: every array bit for bit, and the same pixels; random
+    states of 7 vehicles around the camera, plain and coded static patterns and boxes."""
+    from gcs.sim_vehicle import camera as C
+    from gcs.sim_vehicle.world import StaticPatternPose
+    from gcs.vision.pattern import PatternGeometry
+
+    rng = np.random.default_rng(seed)
+    n = 7
+    rig = _rig(n)
+    for k in range(4):  # statics in front of and around vehicle 0 (some culled)
+        R = rotation_zyx(*rng.uniform(-math.pi, math.pi, 3))
+        p = np.array([rng.uniform(-2, 8), rng.uniform(-4, 4), rng.uniform(-2, 0)])
+        sp = StaticPatternPose(p, R, 0.3, 0.12, None if k == 0 else int(rng.integers(0, 70)))
+        rig.statics.append((PatternGeometry(sp.outer_diameter_m, sp.inner_diameter_m), sp))
+    for _ in range(3):
+        c = np.array([rng.uniform(-10, 10), rng.uniform(-10, 10), -1.0])
+        rig.boxes.append((c, rng.uniform(0.2, 1.5, 3)))
+    opts = rig.options()
+    for _ in range(6):
+        pos = np.zeros((n, 3))
+        r, a = rng.uniform(1.0, 10, size=n), rng.uniform(-1.2, 1.2, size=n)
+        pos[:, 0], pos[:, 1] = r * np.cos(a), r * np.sin(a)
+        pos[:, 2] = rng.uniform(-2, 0.3, size=n)
+        pos[0] = 0.0
+        att = rng.uniform(-0.4, 0.4, size=(n, 3))
+        att[:, 2] = rng.uniform(-math.pi, math.pi, size=n)
+        for i in range(2):
+            cam = rig.cams[i].camera
+            umap = C.undistortion_map(cam)
+            pats, occ = rig.scene(i, pos, att)
+            packed = rig.scene_packed(i, pos, att)
+            assert packed[0].shape[0] == len(pats) and packed[4].shape[0] == len(occ)
+            ref = C._scene_arrays(cam, umap, pats, occ, opts)
+            got = C._scene_arrays_packed(cam, umap, *packed, opts)
+            for x, y in zip(ref, got, strict=True):
+                assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+            img = C.render(cam, pats, opts, rig.frame_rng(i, 3), occluders=occ)
+            np.testing.assert_array_equal(rig.render(i, pos, att, 3), img)
