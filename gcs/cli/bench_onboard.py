@@ -205,7 +205,9 @@ def bench_onboard(
         c, ren = r["cpu_ms_per_frame"], r.get("sim_render") or {}
         console.print(
             f"  render pool: {ren.get('frames_rendered')} rendered, {ren.get('frames_skipped')} "
-            f"skipped, {ren.get('client_drops')} client drops; CPU per frame: sim main "
+            f"skipped ({ren.get('frames_skipped_in_flight')} after every onboard was ready at "
+            f"{ren.get('sim_time_ready_s')} s), {ren.get('client_drops')} client drops; CPU per "
+            f"frame: sim main "
             f"{c.get('sim_main_ms')} ms, render {c.get('render_workers_ms')} ms, onboards "
             f"{c.get('onboard_ms_min')}-{c.get('onboard_ms_max')} ms; cores {c['cores']}; "
             f"load {r['load_average_1min_before']:.1f} -> {r['load_average_1min']:.1f}",

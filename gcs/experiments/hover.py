@@ -923,8 +923,10 @@ def bench_processes(
             "workers": cams.get("render_workers"),
             "frames_rendered": cams.get("frames_rendered"),
             "frames_skipped": cams.get("frames_skipped"),
-            "skipped_at_s": cams.get("skipped_at_s"),  # simulated exposure times (first 100)
+            "skipped_at_s": cams.get("skipped_at_s"),  # simulated exposure times (first 1000)
             "client_drops": cams.get("client_drops"),
+            "sim_time_ready_s": run.sim_time_ready,
+            "frames_skipped_in_flight": skipped_in_flight(cams, run.sim_time_ready),
         }
     return {
         "case": f"{n} onboard processes + gcs sim ({layout}, {board}, speed {speed:g})",
@@ -941,5 +943,26 @@ def bench_processes(
         "dropped_frames": dropped,
         "vehicles": per,
         "run_dir": str(run.run_dir),
-        "ok": bool(rt >= 0.98 and frames >= 0.98 * expected and dropped <= 0.01 * expected),
+        "ok": bool(
+            rt >= 0.98
+            and frames >= 0.98 * expected
+            and dropped <= 0.01 * expected
+            and (render is None or render["frames_skipped_in_flight"] == 0)
+        ),
     }
+
+
+def skipped_in_flight(cams: dict[str, Any], t_ready: float | None) -> int | None:
+    """Exposures the render pool skipped once every onboard process was ready (simulated time
+    ``t_ready`` [s]); the ones before are the processes' start-up (ten interpreters importing
+    at once on two cores), not the real-time operation the benchmark is about.  ``None`` when
+    it cannot be told (no ready time, or more skips than ``skipped_at_s`` lists and its last
+    one before ``t_ready``)."""
+    times = cams.get("skipped_at_s") or []
+    total = int(cams.get("frames_skipped") or 0)
+    if t_ready is None:
+        return None if total else 0
+    after = sum(1 for t in times if t >= t_ready)
+    if total > len(times):  # the unlisted ones came after the listed ones
+        return after + total - len(times) if times and times[-1] >= t_ready else None
+    return after

@@ -111,6 +111,9 @@ keeps the ring centre error well below the detector's, at about half the cost)."
 NOISE_STD = 2.0
 """Additive sensor noise of the stream's frames [grey levels]."""
 WORKER_START_TIMEOUT_S = 120.0
+SKIP_TIMES_KEPT = 1000
+"""The stats keep the exposure times of this many skipped frames (``skipped_at_s``), enough to
+tell a benchmark's start-up from its flight."""
 MAX_EXPOSURE_AGE_PERIODS = 1.6
 """A due exposure still waiting for a render slot is skipped once it is older than this many
 frame periods of its camera (simulated time): 53 ms at 30 fps — a burst of descheduling up to
@@ -883,7 +886,7 @@ class CameraStreams:
 
     def _skipped(self, t: float) -> None:
         self.frames_skipped += 1
-        if len(self.skip_times) < 100:
+        if len(self.skip_times) < SKIP_TIMES_KEPT:
             self.skip_times.append(round(float(t), 3))
 
     def stats(self) -> dict:

@@ -60,3 +60,16 @@ def test_chain_followers_hold_the_sonar_height_and_follow_the_one_ahead():
     for k in range(1, 4):
         assert tg[k].height_m == HEIGHT_M and tg[k].moving
         assert tg[k].pattern_id == vs[k - 1].cfg.pattern.id
+
+
+def test_skips_in_flight_count_only_after_every_onboard_was_ready():
+    from gcs.experiments.hover import skipped_in_flight
+
+    cams = {"frames_skipped": 4, "skipped_at_s": [8.4, 8.5, 12.0, 15.1]}
+    assert skipped_in_flight(cams, 9.55) == 2
+    assert skipped_in_flight(cams, 20.0) == 0
+    assert skipped_in_flight({"frames_skipped": 0, "skipped_at_s": []}, None) == 0
+    assert skipped_in_flight(cams, None) is None
+    # more skips than listed: the unlisted ones are later than the last listed one
+    assert skipped_in_flight({"frames_skipped": 10, "skipped_at_s": [8.0, 12.0]}, 9.0) == 9
+    assert skipped_in_flight({"frames_skipped": 10, "skipped_at_s": [8.0, 8.5]}, 9.0) is None
