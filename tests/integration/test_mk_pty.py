@@ -240,10 +240,9 @@ def test_labels_and_silent_board_detection(rig):
 def test_garbage_on_the_line_is_skipped(rig):
     server, board, *_ = rig
     board.connect(debug=False)
+    n = board.stats.parser.frames_ok  # before the request: its reply may come at once
     board.transport.write(b"\x00\xffnoise#bv@y\r#b")  # garbage + a bad-CRC frame + a stub
     board.transport.write(mk.version_request_frame())
-    n = board.stats.parser.frames_ok
-    # (5 s: a loaded machine can starve the pty threads for seconds)
     assert _wait(lambda: board.stats.parser.frames_ok > n, 5.0)
     st = server.sim.parser.stats
     assert st.crc_errors >= 1 and st.bytes_dropped > 0
