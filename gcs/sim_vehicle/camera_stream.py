@@ -292,12 +292,11 @@ class CameraRig:
             a = self._frustum["pats"] = (t, R, rp)
         return a
 
-    def scene(self, i: int, pos: np.ndarray, att: np.ndarray) -> tuple[list, list]:
-        """Patterns and occluders in vehicle i's camera frame (renderer inputs) for the world
-        state ``pos`` (N, 3) NED [m], ``att`` (N, 3) roll/pitch/yaw [rad]; culled (see the
-        module docstring).  All vehicles' patterns and bodies are transformed at once."""
-        from gcs.sim_vehicle.camera import Box, PatternPose, Sphere
-
+    def _view(self, i: int, pos: np.ndarray, att: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Vehicle i's camera pose and every vehicle's pattern and body centre in its frame:
+        (Rwb (N, 3, 3), camera position cw, Rcw, frustum normals, focal length [px],
+        pattern centres tp (N, 3), body centres tb (N, 3)) — shared by :meth:`scene` and
+        :meth:`scene_packed`."""
         pos = np.asarray(pos, dtype=float)
         Rwb = rotations_zyx(np.asarray(att, dtype=float))
         c = self.cams[i]
@@ -305,14 +304,23 @@ class CameraRig:
         cw = pos[i] + Rwb[i] @ c.t_body_cam
         Rcw = Rwc.T
         nrm, fpx = self.frustum(i)
-        t_pat, R_pat, r_pat = self._pattern_arrays()
+        t_pat = self._pattern_arrays()[0]
+        tp = (pos + np.einsum("nij,nj->ni", Rwb, t_pat) - cw) @ Rcw.T
+        tb = (pos - cw) @ Rcw.T
+        return Rwb, cw, Rcw, nrm, fpx, tp, tb
+
+    def scene(self, i: int, pos: np.ndarray, att: np.ndarray) -> tuple[list, list]:
+        """Patterns and occluders in vehicle i's camera frame (renderer inputs) for the world
+        state ``pos`` (N, 3) NED [m], ``att`` (N, 3) roll/pitch/yaw [rad]; culled (see the
+        module docstring).  All vehicles' patterns and bodies are transformed at once."""
+        from gcs.sim_vehicle.camera import Box, PatternPose, Sphere
+
+        Rwb, cw, Rcw, nrm, fpx, tp, tb = self._view(i, pos, att)
+        _t_pat, R_pat, r_pat = self._pattern_arrays()
 
         def visible(t: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
             return _visible(t, radius, nrm, fpx, t @ nrm.T)
 
-        # pattern centres and body centres of every vehicle in the camera frame
-        tp = (pos + np.einsum("nij,nj->ni", Rwb, t_pat) - cw) @ Rcw.T
-        tb = (pos - cw) @ Rcw.T
         vis_p = visible(tp, r_pat)
         vis_b = (tb[:, 2] > BODY_RADIUS_M) & visible(tb, BODY_RADIUS_M)
         vis_p[i] = vis_b[i] = False
@@ -372,19 +380,11 @@ class CameraRig:
         pixels are the same."""
         from gcs.sim_vehicle.camera import Sphere, _visible_kernel, box_rows, sphere_rows
 
-        pos = np.asarray(pos, dtype=float)
-        Rwb = rotations_zyx(np.asarray(att, dtype=float))
-        c = self.cams[i]
-        Rwc = Rwb[i] @ c.R_body_cam
-        cw = pos[i] + Rwb[i] @ c.t_body_cam
-        Rcw = Rwc.T
-        nrm, fpx = self.frustum(i)
-        t_pat, R_pat, r_pat = self._pattern_arrays()
+        Rwb, cw, Rcw, nrm, fpx, tp, tb = self._view(i, pos, att)
+        _t_pat, R_pat, r_pat = self._pattern_arrays()
         cgp, ccode, spos, sR, srs, sgp, scode, bc, bh, bn = self._packed_constants()
-        r_body = np.full(pos.shape[0], BODY_RADIUS_M)
+        r_body = np.full(tp.shape[0], BODY_RADIUS_M)
 
-        tp = (pos + np.einsum("nij,nj->ni", Rwb, t_pat) - cw) @ Rcw.T
-        tb = (pos - cw) @ Rcw.T
         # scene()'s _visible per element (the products t @ nrm.T as there)
         vis_p = _visible_kernel(tp, tp @ nrm.T, r_pat, fpx, MIN_OBJECT_PX, 0.05)
         vis_b = _visible_kernel(tb, tb @ nrm.T, r_body, fpx, MIN_OBJECT_PX, BODY_RADIUS_M)
