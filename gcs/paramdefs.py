@@ -79,12 +79,13 @@ PARAMS: tuple[ParamDef, ...] = (
     _d("PAT_D_IN", "pattern.inner_diameter_m", "m", "d_i, inner diameter (0 = d_o·50/122)"),
     _d("CAM_FPS", "camera.fps", "Hz", "expected camera frame rate"),
     _d("FLOW_MIN_Q", "px4flow.min_quality", "1", "ignore flow below this quality", INT32),
-    # follow target (docs/ONBOARD.md), from onboard.target = "pattern:ID@X,Y,Z[;height=H]"
+    # follow target (docs/ONBOARD.md), from onboard.target = "pattern:ID@X,Y,Z[;height=H][;no-ff]"
     _d("FOLL_PAT_ID", "onboard.target:id", "1", "pattern ID to follow"),
     _d("FOLL_OFS_X", "onboard.target:x", "m", "desired pattern position, frame I, x (forward)"),
     _d("FOLL_OFS_Y", "onboard.target:y", "m", "desired pattern position, frame I, y (right)"),
     _d("FOLL_OFS_Z", "onboard.target:z", "m", "desired pattern position, frame I, z (down)"),
     _d("FOLL_HEIGHT", "onboard.target:height", "m", "hold this height on sonar (0 = use z)"),
+    _d("FOLL_VEL_FF", "onboard.target:ff", "1", "neighbour velocity in eq. 9 (0 = off, no-ff)"),
 )
 
 BY_NAME = {p.name: p for p in PARAMS}
@@ -112,6 +113,7 @@ def _follow(cfg: Any) -> dict[str, float] | None:
         "y": float(rel[1]),
         "z": float(rel[2]),
         "height": float(t.height_m or 0.0),
+        "ff": 1.0 if t.velocity_ff else 0.0,
     }
 
 

@@ -45,9 +45,7 @@ class FormationFlightOptions:
     settle_s: float = 4.0  # hover after take-off before the MPC starts [s]
     lead_s: float = 0.0  # the odometry leader's reference this far ahead (besides the lag) [s]
     # re-send a follower's offset (FOLL_OFS_* + DO_FOLLOW) when it changed by more [m]; 0 =
-    # every step, which keeps the followers on the eq. (9) law the offset's lead assumes
-    # (fly_formation_mission docstring: 0.02 m let a steady turn settle the onboard
-    # neighbour-velocity feed-forward on top of the lead)
+    # every step (the followers fly with FOLL_VEL_FF 0, see fly_formation_mission)
     ofs_update_m: float = 0.0
     hold_end_s: float = 2.0
     catch_up_s: float = 15.0  # after the MPC's end: time for the vehicles to arrive [s]
@@ -200,16 +198,16 @@ def fly_formation_mission(
     flies its reference on odometry (SET_POSITION_TARGET_LOCAL_NED); every other member holds
     its parent's pattern through its camera at the offset between the two references
     (FOLL_OFS_*), led by K_D/K_P times the follower's own velocity like the root's reference.
-    That lead is the lag of eq. (9) with ``de = -v`` (the follower damps its own speed).  The
-    onboard loop adds the followed neighbour's velocity to ``de`` (NeighbourVelocity) once its
-    filter has settled for 1 s after a DO_FOLLOW; with both, a follower settles K_D/K_P x
-    v_parent (~1.2 s x v) *ahead* of its plan.  So the offsets are re-sent every step
-    (``ofs_update_m`` 0): each DO_FOLLOW restarts that filter and the followers fly the law
-    the lead assumes.  With re-sends only on changes > 2 cm a steady turn (offsets constant in
-    the set-point frame for seconds) let the filter settle: in the short formation_line
-    variants (first target 2.5 m out) the followers swung 0.6-0.7 m ahead, their parents'
-    patterns went 40-50 deg off the side cameras' axes (half field of view 41.5 deg), they
-    landed and collided (every one of 4 recorded flights).  Using the members'
+    That lead is the lag of eq. (9) with ``de = -v`` (the follower damps its own speed), so the
+    followers are told ``FOLL_VEL_FF = 0``: the onboard loop's neighbour-velocity feed-forward
+    (NeighbourVelocity) would come on top of the lead and put a follower K_D/K_P x v_parent
+    (~1.2 s x v) *ahead* of its plan — in the short formation_line variants (first target 2.5 m
+    out) the followers then swung 0.6-0.7 m ahead, their parents' patterns went 40-50 deg off
+    the side cameras' axes (half field of view 41.5 deg), they landed and collided (every one
+    of 4 recorded flights).  (Until 2026-12-23 the feed-forward was kept out by re-sending
+    every step, each DO_FOLLOW restarting the filter — and clearing eq. (9)'s integrals every
+    0.1 s; now a DO_FOLLOW that only moves the offset keeps both.)  The offsets are re-sent
+    every step (``ofs_update_m`` 0).  Using the members'
     plans from the reported states as references instead fed the PID lag back into the plan
     and made the leader oscillate (a limit cycle at the tilt limit), so they are not sent.  Figures are measured on
     the simulator's truth.  -> the result dictionary (also ``RUN_DIR/flight.json``)."""
@@ -285,7 +283,7 @@ def fly_formation_mission(
                 ofs = follow_offset(des[par], des[i], yi, ppos_of(par, tree), float(yaw_des[par]))
                 ofs = ofs - rot_z(yi).T @ (lag[i] * vel[i])
                 if i not in last_ofs or np.abs(ofs - last_ofs[i]).max() > opt.ofs_update_m:
-                    set_follow(gs, sysids[i], pids[par], ofs)
+                    set_follow(gs, sysids[i], pids[par], ofs, velocity_ff=False)
                     last_ofs[i] = ofs
             rows.append(
                 [now, k, st.leg, *st.leader[:3], st.sigma, st.step_ms,
@@ -330,7 +328,7 @@ def fly_formation_mission(
                 set_yaw_target(gs, sysids[i], float(yf[i]))
                 set_follow(gs, sysids[i], pids[par],
                            follow_offset(final[par], final[i], float(yf[i]), ppos_of(par, tree),
-                                         float(yf[par])))  # fmt: skip
+                                         float(yf[par])), velocity_ff=False)  # fmt: skip
         # ... or until they have settled: every reported speed below settle_speed_m_s for
         # settle_time_s (the followers hold patterns, so their odometry may never come within
         # 0.15 m of the plan; waiting longer then changes nothing but the wall time)

@@ -302,9 +302,12 @@ def set_yaw_target(gs: Any, sysid: int, yaw_rad: float) -> None:
     gs.send(sysid, msg)
 
 
-def set_follow(gs: Any, sysid: int, pattern_id: int, offset_I: np.ndarray) -> None:
-    """PARAM_SET FOLL_PAT_ID / FOLL_OFS_X/Y/Z then MAV_CMD_DO_FOLLOW(1), fire and forget (the
-    10 Hz loop repeats them; the acknowledgements are in the tlog)."""
+def set_follow(
+    gs: Any, sysid: int, pattern_id: int, offset_I: np.ndarray, *, velocity_ff: bool
+) -> None:
+    """PARAM_SET FOLL_PAT_ID / FOLL_OFS_X/Y/Z / FOLL_VEL_FF then MAV_CMD_DO_FOLLOW(1), fire and
+    forget (the 10 Hz loop repeats them; the acknowledgements are in the tlog).  A repeat that
+    only moves the offset keeps the onboard controller's integrals (targets.continues)."""
     from gcs.links.ground import mavlink
 
     real = mavlink.MAV_PARAM_TYPE_REAL32
@@ -313,6 +316,7 @@ def set_follow(gs: Any, sysid: int, pattern_id: int, offset_I: np.ndarray) -> No
         ("FOLL_OFS_X", float(offset_I[0])),
         ("FOLL_OFS_Y", float(offset_I[1])),
         ("FOLL_OFS_Z", float(offset_I[2])),
+        ("FOLL_VEL_FF", 1.0 if velocity_ff else 0.0),
     ):
         gs.send(
             sysid,

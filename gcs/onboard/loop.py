@@ -47,7 +47,13 @@ from gcs.onboard.frames import odom_to_imu
 from gcs.onboard.logs import ExperimentLog
 from gcs.onboard.px4flow import Px4FlowReader
 from gcs.onboard.relay import GroundRelay
-from gcs.onboard.targets import OdometryHover, PatternHold, TargetManager, Trajectory
+from gcs.onboard.targets import (
+    OdometryHover,
+    PatternHold,
+    TargetManager,
+    Trajectory,
+    continues,
+)
 from gcs.types import AttitudeSetpoint, BoardTelemetry, Detection, FlightBoard
 
 log = logging.getLogger(__name__)
@@ -411,14 +417,17 @@ class OnboardLoop:
 
     def _retarget(self) -> None:
         tgt = self.targets.target
+        prev = self.targets.previous
+        if prev is not None and continues(prev, tgt):
+            # only the set-point moved (a streamed offset or hover point): eq. (9)'s
+            # integrals, the neighbour-velocity filter and the estimator's target stay
+            log.debug("target moved: %s", tgt.describe())
+            return
         if tgt.yaw_deg is None and self.ctl.yaw_ref is not None:
             self._yaw_hold = self.ctl.yaw_ref  # hold the heading reached
         if isinstance(tgt, PatternHold):
             self.est.set_target(tgt.pattern_id, tgt.moving)
         if self.nv is not None:
-            # also on a DO_FOLLOW that only moves the offset: the formation flight re-sends
-            # its (lag-led) offsets every step and relies on this restart to keep the
-            # neighbour velocity out of eq. (9) (gcs.experiments.flight_formation)
             self.nv.reset()
         self.ctl.reset()
         log.info("target changed: %s", tgt.describe())
@@ -524,7 +533,12 @@ class OnboardLoop:
             sp = AttitudeSetpoint(0.0, 0.0, 0.0, self.cfg.controller.thrust_min)
         else:
             ref = self._reference_for_mode(mode, t, est)
-            if self.nv is not None and isinstance(tgt, PatternHold) and tgt.moving:
+            if (
+                self.nv is not None
+                and isinstance(tgt, PatternHold)
+                and tgt.moving
+                and tgt.velocity_ff
+            ):
                 if used is not None and est.rel_valid:
                     # q = p + r, stamped with the step's time (stamping it with the frame's
                     # time, tried on 2026-12-12, made the formation_line followers lose their

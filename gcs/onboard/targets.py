@@ -26,7 +26,7 @@ offset is in frame I of the measured yaw (as before; the yaw hold keeps that con
 
 Spec strings (CLI ``--target``, ``[onboard] target`` in the vehicle TOML)::
 
-    pattern:ID@X,Y,Z[;height=H][;moving][;yaw=DEG]   e.g. pattern:0@2.5,0,0;yaw=90
+    pattern:ID@X,Y,Z[;height=H][;moving][;no-ff][;yaw=DEG]   e.g. pattern:0@2.5,0,0;yaw=90
     hover[;yaw=DEG] | hover@N,E,D[;yaw=DEG]
     path:N,E,D;N,E,D;...[@SPEED][;yaw=DEG]           e.g. path:0,0,-1.5;10,0,-1.5@0.5
 
@@ -34,7 +34,9 @@ Ground control over MAVLink (standard messages, to the companion component
 MAV_COMP_ID_ONBOARD_COMPUTER of the vehicle's system id; see docs/ONBOARD.md):
 
 * PARAM_SET ``FOLL_PAT_ID`` (pattern ID), ``FOLL_OFS_X/Y/Z`` (the offset ``relative_m``, m, frame
-  I), ``FOLL_HEIGHT`` (m; 0 = relative z) — as ArduPilot's FOLL_* parameters; then
+  I), ``FOLL_HEIGHT`` (m; 0 = relative z), ``FOLL_VEL_FF`` (1 = eq. 9's derivative uses the
+  neighbour's velocity, 0 = ``de = -v``: for a ground that leads the offsets itself) — as
+  ArduPilot's FOLL_* parameters; then
 * COMMAND_LONG MAV_CMD_DO_FOLLOW (32): param1 = 0 stops following (hover on odometry where the
   vehicle is), param1 > 0 follows the pattern ``FOLL_PAT_ID`` at ``FOLL_OFS_*``;
 * SET_POSITION_TARGET_LOCAL_NED (frame MAV_FRAME_LOCAL_NED): with the position bits: hover at
@@ -75,6 +77,8 @@ class PatternHold:
     height_m: float | None = None
     moving: bool = False
     yaw_deg: float | None = None
+    velocity_ff: bool = True
+    """A moving pattern's velocity in eq. (9)'s derivative (``;no-ff`` / FOLL_VEL_FF 0: off)."""
 
     needs_vision = True
 
@@ -95,8 +99,9 @@ class PatternHold:
     def describe(self) -> str:
         h = f";height={self.height_m:g}" if self.height_m is not None else ""
         mv = ";moving" if self.moving else ""
+        ff = "" if self.velocity_ff else ";no-ff"
         x, y, z = self.relative_m
-        return f"pattern:{self.pattern_id}@{x:g},{y:g},{z:g}{h}{mv}{_yaw_opt(self.yaw_deg)}"
+        return f"pattern:{self.pattern_id}@{x:g},{y:g},{z:g}{h}{mv}{ff}{_yaw_opt(self.yaw_deg)}"
 
 
 @dataclass
@@ -239,10 +244,12 @@ def parse_target(spec: str) -> Target:
         if pid is not None and not 0 <= pid < 71:
             raise UsageError(f"target {spec!r}: pattern ID must be 0..70")
         rel = _vec3(rel_text, spec) if rel_text else (2.5, 0.0, 0.0)
-        height, moving, yaw = None, False, None
+        height, moving, yaw, ff = None, False, None, True
         for o in opts:
             if o == "moving":
                 moving = True
+            elif o == "no-ff":
+                ff = False
             elif o.startswith("yaw="):
                 yaw = _parse_yaw(o[4:], spec)
             elif o.startswith("height="):
@@ -251,8 +258,10 @@ def parse_target(spec: str) -> Target:
                 except ValueError:
                     raise UsageError(f"target {spec!r}: bad height {o[7:]!r}") from None
             else:
-                raise UsageError(f"target {spec!r}: unknown option {o!r} (height=, moving, yaw=)")
-        return PatternHold(pid, rel, height, moving, yaw)
+                raise UsageError(
+                    f"target {spec!r}: unknown option {o!r} (height=, moving, no-ff, yaw=)"
+                )
+        return PatternHold(pid, rel, height, moving, yaw, ff)
     if s.startswith("path:"):
         rest, yaw = _split_yaw(s[5:], spec)
         body, _, speed_text = rest.partition("@")
@@ -270,7 +279,21 @@ def parse_target(spec: str) -> Target:
 # ------------------------------------------------------------------------------ ground control
 
 MAV_CMD_DO_FOLLOW = 32
-FOLLOW_PARAMS = ("FOLL_PAT_ID", "FOLL_OFS_X", "FOLL_OFS_Y", "FOLL_OFS_Z", "FOLL_HEIGHT")
+FOLLOW_PARAMS = (
+    "FOLL_PAT_ID", "FOLL_OFS_X", "FOLL_OFS_Y", "FOLL_OFS_Z", "FOLL_HEIGHT", "FOLL_VEL_FF",
+)  # fmt: skip
+
+
+def continues(old: Target, new: Target) -> bool:
+    """``new`` only moves ``old``'s set-point: the same kind of target and, for a pattern, the
+    same pattern, height mode and feed-forward (a new offset or a new hover point).  The loop
+    then keeps eq. (9)'s integrals and the neighbour-velocity filter (a ground that streams
+    offsets or set-points at 10 Hz would otherwise clear them every step)."""
+    if isinstance(old, PatternHold) and isinstance(new, PatternHold):
+        return (old.pattern_id, old.moving, old.height_m is None, old.velocity_ff) == (
+            new.pattern_id, new.moving, new.height_m is None, new.velocity_ff,
+        )  # fmt: skip
+    return isinstance(old, OdometryHover) and isinstance(new, OdometryHover)
 
 
 class TargetManager:
@@ -284,14 +307,18 @@ class TargetManager:
             "FOLL_OFS_Y": 0.0,
             "FOLL_OFS_Z": 0.0,
             "FOLL_HEIGHT": 0.0,
+            "FOLL_VEL_FF": 1.0,
         }
         if isinstance(target, PatternHold):
             self.params["FOLL_PAT_ID"] = float(target.pattern_id or 0)
             x, y, z = target.relative_m
             self.params.update({"FOLL_OFS_X": x, "FOLL_OFS_Y": y, "FOLL_OFS_Z": z})
             self.params["FOLL_HEIGHT"] = float(target.height_m or 0.0)
+            self.params["FOLL_VEL_FF"] = 1.0 if target.velocity_ff else 0.0
         self.changed = False
-        """Set when the ground replaced the target (the loop resets the controller)."""
+        """Set when the ground replaced the target (the loop retargets)."""
+        self.previous: Target | None = None
+        """The target the last :meth:`set` replaced (for :func:`continues`)."""
 
     @property
     def yaw_deg(self) -> float | None:
@@ -302,6 +329,8 @@ class TargetManager:
         """Replace the target; one without a yaw set-point keeps the previous one's."""
         if target.yaw_deg is None:
             target.yaw_deg = self.target.yaw_deg
+        if not self.changed:  # several sets between two loop polls: keep the first old one
+            self.previous = self.target
         self.target = target
         self.changed = True
 
@@ -336,6 +365,7 @@ class TargetManager:
                 (p["FOLL_OFS_X"], p["FOLL_OFS_Y"], p["FOLL_OFS_Z"]),
                 height_m=h if h > 0 else None,
                 moving=True,
+                velocity_ff=p["FOLL_VEL_FF"] != 0,
             )
         )
         return True

@@ -168,3 +168,30 @@ def test_ground_yaw_setpoints_are_sticky_and_honour_yaw_ignore():
     relay.handle(spt(0b100111111111, 0, 0, 0, math.nan))
     assert tm.target.position_m == (3.0, 2.0, -2.0) and tm.yaw_deg == pytest.approx(-90.0)
     assert not tm.position_target(1, 2, 3, math.inf)
+
+
+def test_a_target_that_only_moves_continues_and_any_other_change_does_not():
+    from gcs.onboard.targets import continues
+
+    a = parse_target("pattern:4@2.5,0,0;moving")
+    assert continues(a, parse_target("pattern:4@2.0,1.0,-0.3;moving;yaw=30"))
+    assert not continues(a, parse_target("pattern:5@2.5,0,0;moving"))
+    assert not continues(a, parse_target("pattern:4@2.5,0,0"))
+    assert not continues(a, parse_target("pattern:4@2.5,0,0;moving;height=1.5"))
+    assert not continues(a, parse_target("pattern:4@2.5,0,0;moving;no-ff"))
+    assert continues(OdometryHover((0, 0, -1)), OdometryHover((3, 1, -2)))
+    assert not continues(OdometryHover(), a) and not continues(a, OdometryHover())
+
+
+def test_follow_velocity_feed_forward_parameter_and_spec_option():
+    t = parse_target("pattern:4@2.5,0,0;moving;no-ff")
+    assert isinstance(t, PatternHold) and not t.velocity_ff
+    assert parse_target(t.describe()) == t
+    assert parse_target("pattern:4@2.5,0,0;moving").velocity_ff
+    tm = TargetManager(t)
+    assert tm.params["FOLL_VEL_FF"] == 0.0 and tm.previous is None
+    assert tm.command_follow(1) and not tm.target.velocity_ff
+    assert tm.previous is t  # what the set replaced
+    assert tm.set_param("FOLL_VEL_FF", 1) and tm.command_follow(1)
+    assert tm.target.velocity_ff
+    assert tm.previous is t  # still the first one: the loop has not taken the change yet
