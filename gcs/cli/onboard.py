@@ -27,8 +27,9 @@ def run(
     target: str | None = typer.Option(
         None,
         "--target",
-        help="pattern:ID@X,Y,Z[;height=H][;moving] | hover[@N,E,D] | path:N,E,D;…[@SPEED] "
-        "(default: the file's onboard.target).",
+        help="pattern:ID@X,Y,Z[;height=H][;moving][;no-ff] | hover[@N,E,D] | "
+        "path:N,E,D;…[@SPEED]; any with [;yaw=DEG] (default: the file's onboard.target; "
+        "docs/ONBOARD.md 'Targets').",
     ),
     duration: float | None = typer.Option(
         None, "--duration", help="Stop after this many (clock) seconds."
