@@ -100,3 +100,146 @@ def test_setup_signing_message_carries_key():
     assert bytes(back.secret_key) == key and back.target_system == 5
     with pytest.raises(DataError):
         sg.setup_signing_message(mavlink, 5, b"x")
+
+
+# ---- Signer: the spec's acceptance rules ----------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+KEY = bytes(range(32))
+NOW_S = 1.766e9  # a fixed Unix time: tests do not depend on the wall clock
+
+
+def _signed_frame(key=KEY, *, ts=None, link_id=0, sysid=7, compid=1, value=1.0) -> bytes:
+    """One signed NAMED_VALUE_FLOAT frame, packed and signed by pymavlink."""
+    signer = sg.Signer(key, link_id=link_id, clock=lambda: NOW_S if ts is None else 0.0)
+    if ts is not None:
+        signer.timestamp = ts
+    mav = signer.attach(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid))
+    return bytes(mavlink.MAVLink_named_value_float_message(0, b"X", value).pack(mav))
+
+
+def _receiver(key=KEY, clock_s=NOW_S):
+    signer = sg.Signer(key, clock=lambda: clock_s)
+    return signer, signer.attach(mavlink.MAVLink(None))
+
+
+def _accepts(parser, frame: bytes) -> bool:
+    parser.robust_parsing = True
+    msgs = parser.parse_buffer(bytearray(frame)) or []
+    return any(m.get_type() == "NAMED_VALUE_FLOAT" for m in msgs)
+
+
+def test_replay_is_rejected_by_every_parser_sharing_the_signer():
+    """Streams are (link id, system, component): a second parser (another peer address) of the
+    same endpoint refuses a frame the first one accepted."""
+    signer, first = _receiver()
+    frame = _signed_frame()
+    assert _accepts(first, frame)
+    for _ in range(3):  # "new ports": new parsers, one signer
+        assert not _accepts(signer.attach(mavlink.MAVLink(None)), frame)
+    assert signer.rejected["replay"] == 3 and signer.accepted == 1
+    # the sender's next frame is fine
+    assert _accepts(first, _signed_frame(ts=sg.signing_timestamp(NOW_S) + 10))
+
+
+def test_forged_future_timestamp_does_not_lock_the_sender_out():
+    """A frame with a wrong signature and a far-future timestamp is refused without being
+    recorded (pymavlink's own check_signature records it first and then refuses the real
+    sender's frames)."""
+    now = sg.signing_timestamp(NOW_S)
+    good = _signed_frame(ts=now + 100)
+    forged = bytearray(_signed_frame(ts=now + 10**11, key=b"\x01" * 32))
+    # same stream as the real sender
+    signer, parser = _receiver()
+    assert not _accepts(parser, bytes(forged))
+    assert signer.rejected["bad_signature"] == 1 and not signer.stream_timestamps
+    assert _accepts(parser, good)
+    # pymavlink alone: the forged timestamp is recorded and the real frame refused
+    raw = mavlink.MAVLink(None)
+    raw.signing.secret_key = KEY
+    raw.signing.timestamp = now
+    assert not _accepts(raw, bytes(forged))
+    assert not _accepts(raw, good)
+
+
+def test_new_stream_window_and_wrong_key():
+    now = sg.signing_timestamp(NOW_S)
+    signer, parser = _receiver()
+    assert not _accepts(parser, _signed_frame(ts=now - sg.NEW_STREAM_WINDOW - 100))
+    assert signer.rejected["stale"] == 1
+    assert _accepts(parser, _signed_frame(ts=now - sg.NEW_STREAM_WINDOW + 100, link_id=3))
+    assert not _accepts(parser, _signed_frame(key=b"w" * 32, link_id=4))
+    assert signer.rejected["bad_signature"] == 1
+    # unsigned: refused (RADIO_STATUS excepted)
+    plain = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    assert not _accepts(
+        parser, bytes(mavlink.MAVLink_named_value_float_message(0, b"X", 1).pack(plain))
+    )
+    assert signer.rejected["unsigned"] == 1
+    radio = mavlink.MAVLink_radio_status_message(1, 2, 3, 4, 5, 6, 7).pack(plain)
+    assert [m.get_type() for m in parser.parse_buffer(bytearray(radio))] == ["RADIO_STATUS"]
+
+
+def test_local_timestamp_follows_clock_sends_and_accepted_frames():
+    t = [NOW_S]
+    signer = sg.Signer(KEY, clock=lambda: t[0])
+    mav = signer.attach(mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
+    stamps = []
+    for _ in range(3):
+        buf = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)
+        stamps.append(int.from_bytes(buf[-12:-6], "little"))
+    assert stamps[0] == sg.signing_timestamp(NOW_S) and stamps == sorted(set(stamps))
+    t[0] += 100.0  # the wall clock moved on: so does the timestamp
+    assert signer.timestamp == sg.signing_timestamp(t[0])
+    far = sg.signing_timestamp(t[0]) + 10**9
+    assert signer.check(_signed_frame(ts=far, sysid=9), 9, 1)
+    assert signer.timestamp == far + 0  # follows the newest accepted frame
+
+
+def test_set_key_none_and_length():
+    signer = sg.Signer(None)
+    assert not signer.sign_outgoing and not signer.check(_signed_frame(), 7, 1)
+    with pytest.raises(DataError):
+        sg.Signer(b"short")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    value=st.floats(allow_nan=False, width=32),
+    link_id=st.integers(0, 255),
+    sysid=st.integers(1, 255),
+    pos=st.integers(0, 10_000),
+    bit=st.integers(0, 7),
+)
+def test_any_changed_bit_is_rejected(value, link_id, sysid, pos, bit):
+    """A frame signed with the key is accepted; the same frame with any one bit flipped
+    (header, payload, CRC, link id, timestamp or signature) is not."""
+    frame = _signed_frame(link_id=link_id, sysid=sysid, value=value)
+    signer, _ = _receiver()
+    bad = bytearray(frame)
+    bad[pos % len(bad)] ^= 1 << bit
+    hdr_sys = bad[5]
+    assert not sg.Signer(KEY, clock=lambda: NOW_S).check(bad, hdr_sys, bad[6])
+    assert signer.check(frame, sysid, 1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 2), st.integers(-(10**7), 10**7)), max_size=30))
+def test_streams_accept_only_growing_timestamps(frames):
+    """Model check: per (link id, system, component) stream a frame is accepted iff its
+    timestamp is above the stream's last accepted one (or, for the stream's first frame, not
+    more than the window behind the local timestamp)."""
+    now = sg.signing_timestamp(NOW_S)
+    signer = sg.Signer(KEY, clock=lambda: NOW_S)
+    last: dict[int, int] = {}
+    local = now
+    for link, dt in frames:
+        ts = now + dt
+        want = ts > last[link] if link in last else ts + sg.NEW_STREAM_WINDOW >= local
+        got = signer.check(_signed_frame(ts=ts, link_id=link), 7, 1)
+        assert got == want
+        if got:
+            last[link] = ts
+            local = max(local, ts)
