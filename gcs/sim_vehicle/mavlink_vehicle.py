@@ -37,9 +37,14 @@ interval.  So a companion computer on the vehicle's API link can turn off what i
 (``gcs onboard`` does, docs/ONBOARD.md) without thinning the ground station's telemetry.  A
 message due for several peers is encoded once and sent to each.
 
-Signing: with a 32-byte key, outgoing frames are signed and incoming frames must be signed with
-the key; unsigned frames (except RADIO_STATUS), wrongly signed frames and replays (a signature the
-vehicle already accepted) are dropped and counted in :attr:`MavlinkVehicle.counters`.
+Signing (:class:`gcs.links.signing.Signer`, the MAVLink 2 signing spec): with a 32-byte key,
+outgoing frames are signed and incoming frames must be signed with the key; one signer serves
+every peer, so streams are (link id, system, component) whatever address a frame comes from.
+Unsigned frames (except RADIO_STATUS), wrongly signed frames, replays (a stream's old timestamp)
+and new streams more than a minute old are dropped and counted in
+:attr:`MavlinkVehicle.counters`.  SETUP_SIGNING installs a key (unsigned while the vehicle has
+none, signed with the current key once it has one; all zeros switch signing off), kept in
+``VehicleOptions.key_file`` across restarts; a key stored there wins over ``signing_key``.
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mv
 
 from gcs.geometry import euler_from_quat, quat_from_euler, wrap_angle
+from gcs.links.signing import VehicleKey
 from gcs.sim_vehicle.sensors import SONAR_MAX_M, FlowOdometry
 from gcs.sim_vehicle.world import World
 
@@ -225,7 +231,8 @@ class VehicleOptions:
 
     home_lat_deg/home_lon_deg/home_alt_m: the home (and local origin) position reported in
     HOME_POSITION (WGS84, AMSL [m]); param_file: JSON parameter store (None = not persisted);
-    signing_key: 32-byte MAVLink 2 secret (None = no signing); setpoint_timeout_s: offboard
+    signing_key: 32-byte MAVLink 2 secret (None = no signing); key_file: where a key installed
+    by SETUP_SIGNING is kept (None = not kept; one found there wins); setpoint_timeout_s: offboard
     setpoint loss time (COM_OF_LOSS_T default) [s]; rates_hz: telemetry rates by message name.
     """
 
@@ -236,6 +243,7 @@ class VehicleOptions:
     home_alt_m: float = 250.0
     param_file: Path | None = None
     signing_key: bytes | None = None
+    key_file: Path | None = None
     setpoint_timeout_s: float = 0.5
     param_encoding: str = "auto"  # auto | bytewise | c_cast
     control_rate_hz: float = 50.0
@@ -775,8 +783,13 @@ class MavlinkVehicle:
         )
         self.ap = SimAutopilot(world, index, self.params, opts)
         self.out = _Out()
+        # signing timestamps follow the real clock (a peer refuses a new stream more than a
+        # minute behind its own), not the simulated one, which slips under load
+        self.keys = VehicleKey(opts.sysid, opts.compid, opts.signing_key, stored=opts.key_file)
+        opts.signing_key = self.keys.key
         self.mav = mv.MAVLink(self.out, srcSystem=opts.sysid, srcComponent=opts.compid)
         self.mav.robust_parsing = True
+        self.keys.signer.attach(self.mav)
         self._parsers: dict[Addr, mv.MAVLink] = {}
         self.counters: dict[str, int] = {
             "rx_frames": 0,
@@ -789,8 +802,6 @@ class MavlinkVehicle:
             "rx_unknown": 0,
             "tx_frames": 0,
         }
-        self._accepted_sigs: deque[bytes] = deque(maxlen=4096)
-        self._accepted_sig_set: set[bytes] = set()
         self.bytewise_peers: set[tuple[int, int]] = set()
         self.intervals: dict[int, float] = {
             MSG_IDS[k]: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()
@@ -816,39 +827,14 @@ class MavlinkVehicle:
     def _new_parser(self) -> mv.MAVLink:
         p = mv.MAVLink(None, srcSystem=self.opts.sysid, srcComponent=self.opts.compid)
         p.robust_parsing = True
-        if self.opts.signing_key is not None:
-            p.signing.secret_key = self.opts.signing_key
-            p.signing.timestamp = _signing_now(self._wall())
-            p.signing.allow_unsigned_callback = lambda _m, msgid: (
-                msgid == mv.MAVLINK_MSG_ID_RADIO_STATUS
-            )
-            orig = p.check_signature
-
-            def check(msgbuf, src_sys, src_comp, _orig=orig, _p=p):
-                # pymavlink records a stream's timestamp before checking the hash, so a forged
-                # frame could block the real sender; keep the record only for good signatures
-                key = (msgbuf[-13], src_sys, src_comp)
-                before = _p.signing.stream_timestamps.get(key)
-                ok = _orig(msgbuf, src_sys, src_comp)
-                if not ok:
-                    if before is None:
-                        _p.signing.stream_timestamps.pop(key, None)
-                    else:
-                        _p.signing.stream_timestamps[key] = before
-                return ok
-
-            p.check_signature = check  # type: ignore[method-assign]
-        return p
+        return self.keys.signer.attach(p)
 
     def enable_signing(self, key: bytes | None) -> None:
         """Switch signing on (32-byte key) or off (None), for outgoing and incoming frames."""
         if key is not None and len(key) != 32:
             raise ValueError("a MAVLink 2 signing key has 32 bytes")
+        self.keys.signer.set_key(key)
         self.opts.signing_key = key
-        self.mav.signing.secret_key = key
-        self.mav.signing.sign_outgoing = key is not None
-        self.mav.signing.timestamp = _signing_now(self._wall())
-        self._parsers.clear()
 
     def time_boot_ms(self) -> int:
         return int(self.world.t * 1000) & 0xFFFFFFFF
@@ -861,8 +847,6 @@ class MavlinkVehicle:
         every destination and peer."""
         if self.silent:
             return
-        if self.signing and not self.mav.signing.sign_outgoing:
-            self.enable_signing(self.opts.signing_key)
         self.mav.send(msg)
         self.counters["tx_frames"] += 1
         data = self.out.buf
@@ -911,13 +895,6 @@ class MavlinkVehicle:
             self._count_bad(m)
             return
         self.counters["rx_frames"] += 1
-        buf = getattr(m, "_msgbuf", None)
-        if self.signing and getattr(m, "_signed", False) and buf is not None:
-            sig = bytes(buf[-6:])
-            self._accepted_sigs.append(sig)
-            self._accepted_sig_set.add(sig)
-            if len(self._accepted_sig_set) > 2 * self._accepted_sigs.maxlen:  # type: ignore[operator]
-                self._accepted_sig_set = set(self._accepted_sigs)
         if t == "UNKNOWN" or t.startswith("UNKNOWN"):
             self.counters["rx_unknown"] += 1
             return
@@ -928,14 +905,10 @@ class MavlinkVehicle:
     def _count_bad(self, m: Any) -> None:
         reason = str(getattr(m, "reason", ""))
         if "signature" in reason.lower():
-            raw = bytes(m.get_msgbuf())
-            signed = len(raw) > 2 and raw[0] == 253 and raw[2] & mv.MAVLINK_IFLAG_SIGNED
-            if not signed:
-                self.counters["rx_rejected_unsigned"] += 1
-            elif raw[-6:] in self._accepted_sig_set:
-                self.counters["rx_rejected_replay"] += 1
-            else:
-                self.counters["rx_rejected_bad_signature"] += 1
+            rej = self.keys.signer.rejected
+            self.counters["rx_rejected_unsigned"] = rej["unsigned"]
+            self.counters["rx_rejected_bad_signature"] = rej["bad_signature"]
+            self.counters["rx_rejected_replay"] = rej["replay"] + rej["stale"]
             return
         if "crc" in reason.lower():
             self.counters["rx_bad_crc"] += 1
@@ -953,6 +926,10 @@ class MavlinkVehicle:
 
     def _on_HEARTBEAT(self, m: Any, addr: Addr) -> None:
         pass
+
+    def _on_SETUP_SIGNING(self, m: Any, addr: Addr) -> None:
+        if self.keys.handle_setup(m):
+            self.opts.signing_key = self.keys.key
 
     def _on_TIMESYNC(self, m: Any, addr: Addr) -> None:
         if m.tc1 == 0:
@@ -1736,8 +1713,3 @@ def _ned_to_body(att: np.ndarray, v: np.ndarray) -> np.ndarray:
     return body_from_ned(np.asarray(att, float).reshape(1, 3), np.asarray(v, float).reshape(1, 3))[
         0
     ]
-
-
-def _signing_now(wall: float) -> int:
-    """MAVLink 2 signing timestamp: 10 µs units since 2015-01-01 00:00 UTC."""
-    return int((wall - 1420070400) * 1e5)

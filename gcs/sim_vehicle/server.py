@@ -46,7 +46,8 @@ class SimConfig:
     speed: simulated seconds per wall second (0 = as fast as possible); duration_s: stop after
     this much simulated time (None = until stopped); bind_base_port/api_base_port/gcs_port: the
     UDP ports (gcs_port 0 = none); camera_base_port: first camera stream port (0 = no cameras);
-    state_dir: per-vehicle parameter stores (None = not persisted); signing_keys: sysid -> key;
+    state_dir: per-vehicle parameter stores and installed signing keys (None = not persisted);
+    signing_keys: sysid -> key (a key installed by SETUP_SIGNING and kept in state_dir wins);
     faults: fault strings (:mod:`gcs.sim_vehicle.faults`); truth_log: CSV of ground truth;
     render_workers: camera render processes (None = one per core, at most 4; 0 = render in the
     simulator thread, see :mod:`gcs.sim_vehicle.camera_stream`); camera_supersample: S x S rays
@@ -159,14 +160,17 @@ class UdpMavlinkBoards:
                         else None
                     ),
                     signing_key=cfg.signing_keys.get(sysid),
+                    key_file=(
+                        cfg.state_dir / f"{w.names[i]}-sysid{sysid}.signing.key"
+                        if cfg.state_dir
+                        else None
+                    ),
                     setpoint_timeout_s=cfg.setpoint_timeout_s.get(sysid, 0.5),
                     rates_hz=dict(cfg.rates_hz),
                 )
                 v = MavlinkVehicle(
                     w, i, opts, self._sender(i), dests, clock_wall=ctx.clock.wall_time
                 )
-                if opts.signing_key is not None:
-                    v.enable_signing(opts.signing_key)
                 self.vehicles.append(v)
         except BaseException:
             self.close()
