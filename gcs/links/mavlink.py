@@ -25,6 +25,7 @@ from typing import Any
 from gcs.clock import Clock, WallClock
 from gcs.errors import LinkError
 from gcs.geometry import quat_from_euler
+from gcs.links.signing import Signer
 from gcs.types import AttitudeSetpoint, BoardTelemetry
 
 INT_PARAM_TYPES = {1, 2, 3, 4, 5, 6}  # MAV_PARAM_TYPE_UINT8 .. INT32
@@ -90,12 +91,14 @@ def connect(
     return conn
 
 
-def setup_signing(conn: Any, key: bytes, *, link_id: int = 0, allow_unsigned: bool = False) -> None:
-    """Sign outgoing frames with ``key`` and reject unsigned incoming ones (unless allowed)."""
-    if len(key) != 32:
+def setup_signing(conn: Any, key: bytes | None, *, link_id: int = 0) -> Signer:
+    """Sign ``conn``'s outgoing frames with ``key`` and refuse incoming ones that are unsigned
+    (RADIO_STATUS excepted), badly signed or replayed (:class:`gcs.links.signing.Signer`);
+    a refused frame reads as BAD_DATA.  Returns the signer (``set_key`` changes the key)."""
+    if key is not None and len(key) != 32:
         raise LinkError(f"signing key must be 32 bytes, got {len(key)}")
-    cb = (lambda _m, _id: True) if allow_unsigned else (lambda _m, _id: False)
-    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=cb, link_id=link_id)
+    conn.mav.robust_parsing = True  # a refused frame is BAD_DATA, not an exception
+    return Signer(key, link_id=link_id).attach(conn.mav).signing
 
 
 def wait_heartbeat(conn: Any, timeout_s: float = 5.0, sysid: int | None = None) -> Any:
@@ -235,6 +238,15 @@ class MavlinkBoard:
                     self._fields["custom_mode"] = float(m.custom_mode)
             for fn in self._listeners.get(t, ()):
                 fn(m)
+
+    def set_signing_key(self, key: bytes | None) -> None:
+        """Sign with, and require, ``key`` from now on (None: unsigned) — the vehicle's key
+        changed (SETUP_SIGNING)."""
+        signing = self.conn.mav.signing
+        if isinstance(signing, Signer):
+            signing.set_key(key)
+        elif key is not None:
+            setup_signing(self.conn, key)
 
     def add_listener(self, msg_type: str, fn: Callable[[Any], None]) -> None:
         """Call ``fn(msg)`` (reader thread) for each ``msg_type`` message of the autopilot."""

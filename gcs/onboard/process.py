@@ -7,7 +7,8 @@ as component 191 of the vehicle's system id), the PX4Flow (``px4flow.url``; empt
 OPTICAL_FLOW messages the MAVLink board forwards, through its listener), the camera (``camera.source``), the
 detector (:class:`gcs.vision.detector.RingDetector` for the calibration and the pattern size of
 ``[pattern]`` — the swarm's patterns share one size, documented choice), the logs
-(``<log_dir>/<name>-<YYYYmmdd-HHMMSS>.tlog`` and ``.csv``) and the ground relay.
+(``<log_dir>/<name>-<YYYYmmdd-HHMMSS>.tlog`` and ``.csv``) and the ground relay.  Both MAVLink
+links sign with the vehicle's key (:func:`vehicle_key`; docs/ONBOARD.md, "Signing").
 
 Order: detector (warmed up), camera (one frame read), board (armed), PX4Flow, relay.
 
@@ -42,6 +43,7 @@ from typing import Any
 from gcs.clock import Clock, ReferenceClock, WallClock
 from gcs.config import BoardProtocol, VehicleConfig
 from gcs.errors import GcsError, LinkError, UsageError
+from gcs.links.signing import VehicleKey, read_key
 from gcs.onboard.camera_source import CameraSource, Frame, open_camera
 from gcs.onboard.failsafe import Mode
 from gcs.onboard.logs import ExperimentLog, TlogWriter
@@ -163,8 +165,19 @@ def warmup_frame(width: int, height: int, geo: Any, radius_px: float = 40.0) -> 
     return img
 
 
-def open_board(cfg: VehicleConfig, clock: Clock) -> Any:
+def vehicle_key(cfg: VehicleConfig, log_dir: Path) -> VehicleKey:
+    """Component 191's signing key: one installed by SETUP_SIGNING and kept in
+    ``<log_dir>/<name>.signing.key`` (0600), else ``ground.signing_key`` (a missing file is an
+    error: the process would otherwise run unsigned), else none."""
+    key = None
+    if cfg.ground.signing_key is not None:
+        key = read_key(cfg.ground.signing_key)
+    return VehicleKey(cfg.sysid, COMPID, key, stored=log_dir / f"{cfg.name}.signing.key")
+
+
+def open_board(cfg: VehicleConfig, clock: Clock, signing_key: bytes | None = None) -> Any:
     """Open (and start) the flight board named by ``cfg.board``; LinkError names the URL.
+    A MAVLink board signs with ``signing_key`` (the vehicle's key) and requires it.
 
     A MAVLink board gets a ``px4flow`` attribute: a :class:`Px4FlowReader` fed with the
     OPTICAL_FLOW messages the autopilot forwards."""
@@ -189,6 +202,7 @@ def open_board(cfg: VehicleConfig, clock: Clock) -> Any:
         source_system=cfg.sysid,
         source_component=COMPID,
         heartbeat_hz=1.0,
+        signing_key=signing_key,
     )
     flow = Px4FlowReader(None, clock)
     mb.add_listener("OPTICAL_FLOW", flow.feed)
@@ -301,6 +315,7 @@ def run_onboard(
     cfg = params.config
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(clock.wall_time()))
     base = out_dir / f"{cfg.name}-{stamp}"
+    keys = vehicle_key(cfg, out_dir)
     tlog = TlogWriter(base.with_suffix(".tlog"), clock, cfg.sysid, COMPID)
     exp = ExperimentLog(base.with_suffix(".csv"))
     opened: list[Any] = []
@@ -314,7 +329,7 @@ def run_onboard(
         if first is None:
             raise LinkError(f"{cfg.camera.source}: no frame from the camera")
         if board is None:
-            board = open_board(cfg, clock)
+            board = open_board(cfg, clock, keys.key)
             opened.append(board)
         flow = None
         if cfg.px4flow.url:
@@ -330,6 +345,8 @@ def run_onboard(
             tm,
             lost_after_s=cfg.failsafe.ground_link_lost_s,
             params=params,
+            keys=keys,
+            on_key=getattr(board, "set_signing_key", None),
         )
         opened.append(relay)
         truth_fn = getattr(camera, "truth_row", None)

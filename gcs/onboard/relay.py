@@ -19,16 +19,26 @@ PARAM_SET of the FOLL_* parameters, COMMAND_LONG MAV_CMD_DO_FOLLOW (32) and MAV_
 (position and/or ``yaw`` honouring the type_mask's YAW_IGNORE bit; see
 :mod:`gcs.onboard.targets`).  A HEARTBEAT from a ground station (MAV_TYPE_GCS) keeps the
 ground link alive.  Every packet sent or received is also written to the run's .tlog.
+
+Signing (``keys``, a :class:`gcs.links.signing.VehicleKey` for component 191): with a key,
+everything sent is signed and every received frame must be signed with it — unsigned
+(RADIO_STATUS excepted), badly signed and replayed frames are dropped before they are handled
+(counted in ``keys.signer.rejected``), so unsigned PARAM_SET / DO_FOLLOW / NAV_LAND do nothing.
+SETUP_SIGNING to this system and component 191 (or 0) installs a key (unsigned only while the
+process has none; zeros switch signing off), kept across restarts by the VehicleKey, and
+``on_key(key)`` passes it on (the process gives it to its MAVLink board).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from typing import Any
 
 from gcs.clock import Clock
 from gcs.errors import LinkError
+from gcs.links.signing import VehicleKey
 from gcs.onboard.failsafe import Mode
 from gcs.onboard.logs import TlogWriter
 from gcs.onboard.targets import FOLLOW_PARAMS, MAV_CMD_DO_FOLLOW, TargetManager
@@ -55,6 +65,8 @@ class GroundRelay:
         lost_after_s: float = 3.0,
         status_hz: float = 10.0,
         params: Any = None,
+        keys: VehicleKey | None = None,
+        on_key: Callable[[bytes | None], None] | None = None,
     ) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
@@ -68,6 +80,8 @@ class GroundRelay:
         self.status_period = 1.0 / status_hz
         self.conn = None
         self.url = url
+        self.keys = keys
+        self.on_key = on_key
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMPID)
         if url and url != "none":
             from pymavlink import mavutil
@@ -79,6 +93,9 @@ class GroundRelay:
             except Exception as e:
                 raise LinkError(f"ground link {url}: cannot open: {e}") from None
             self._mav = self.conn.mav
+            self._mav.robust_parsing = True  # a refused or corrupt frame is BAD_DATA
+        if keys is not None:
+            keys.signer.attach(self._mav)
         self._last_gcs: float | None = None
         self._next_hb = 0.0
         self._next_status = 0.0
@@ -218,6 +235,12 @@ class GroundRelay:
         """Act on one message from the ground (module docstring)."""
         m = self.m
         kind = msg.get_type()
+        if kind == "SETUP_SIGNING":
+            if self.keys is not None and self.keys.handle_setup(msg):
+                log.info("signing key %s", "installed" if self.keys.key else "removed")
+                if self.on_key is not None:
+                    self.on_key(self.keys.key)
+            return
         if kind == "HEARTBEAT":
             if msg.type == m.MAV_TYPE_GCS:
                 self._last_gcs = self.clock.now()

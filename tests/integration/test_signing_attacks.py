@@ -211,3 +211,89 @@ def test_keys_install_on_the_simulator_survives_a_restart(tmp_path):
             assert _wait(lambda: v.ap.armed)
         finally:
             spy.close()
+
+
+def test_signed_onboard_refuses_unsigned_commands_and_takes_a_new_key(tmp_path):
+    """The onboard process's ground link (component 191) with the vehicle's key: it signs what
+    it sends; unsigned PARAM_SET / DO_FOLLOW / NAV_LAND / SETUP_SIGNING from another socket do
+    nothing; signed ones are obeyed; a signed SETUP_SIGNING installs a new key, kept on disk
+    and handed on (to the MAVLink board)."""
+    from gcs.clock import SimClock
+    from gcs.experiments.launch import free_port
+    from gcs.onboard.relay import COMPID, GroundRelay
+    from gcs.onboard.targets import OdometryHover, TargetManager
+
+    port = free_port()
+    ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ground.bind(("127.0.0.1", port))
+    ground.settimeout(5.0)
+    keys = sg.VehicleKey(7, COMPID, KEY, stored=tmp_path / "ob.signing.key")
+    handed: list[bytes | None] = []
+    tm = TargetManager(OdometryHover())
+    relay = GroundRelay(f"udpout:127.0.0.1:{port}", 7, SimClock(), None, tm, keys=keys,
+                        on_key=handed.append)  # fmt: skip
+    attacker = None
+    try:
+        relay.statustext("hello")
+        frame, addr = ground.recvfrom(2048)
+        assert sg.Signer(KEY).check(frame, 7, COMPID)  # signed with the vehicle's key
+        attacker = Attacker(addr)
+        plain = mv.MAVLink(None, srcSystem=255, srcComponent=190)
+        unsigned = [
+            mv.MAVLink_param_set_message(7, COMPID, b"FOLL_PAT_ID", 3.0, 9),
+            mv.MAVLink_command_long_message(7, COMPID, 32, 0, 1, 0, 0, 0, 0, 0, 0),
+            mv.MAVLink_command_long_message(7, COMPID, 21, 0, 0, 0, 0, 0, 0, 0, 0),
+            sg.setup_signing_message(mv, 7, OTHER),
+        ]
+        for m in unsigned:
+            attacker.send(bytes(m.pack(plain)))
+        assert _wait(lambda: (relay.poll(), keys.signer.rejected["unsigned"])[1] >= 4)
+        assert not relay.land_requested and isinstance(tm.target, OdometryHover)
+        assert tm.params["FOLL_PAT_ID"] != 3.0 and keys.key == KEY
+        # the same, signed with another key: refused too
+        for m in unsigned:
+            attacker.send(bytes(m.pack(_packer(OTHER))))
+        assert _wait(lambda: (relay.poll(), keys.signer.rejected["bad_signature"])[1] >= 4)
+        assert not relay.land_requested and keys.key == KEY
+        # signed with the key: obeyed
+        signed = _packer(KEY)
+        ground.sendto(bytes(unsigned[2].pack(signed)), addr)
+        assert _wait(lambda: (relay.poll(), relay.land_requested)[1])
+        ground.sendto(bytes(sg.setup_signing_message(mv, 7, OTHER).pack(signed)), addr)
+        assert _wait(lambda: (relay.poll(), keys.key == OTHER)[1])
+        assert handed == [OTHER] and (tmp_path / "ob.signing.key").read_bytes() == OTHER
+        assert sg.VehicleKey(7, COMPID, KEY, stored=tmp_path / "ob.signing.key").key == OTHER
+    finally:
+        relay.close()
+        ground.close()
+        if attacker is not None:
+            attacker.close()
+
+
+def test_onboard_board_commands_a_signed_autopilot(signed_sim):
+    """MavlinkBoard (the onboard process's link to its autopilot) with the vehicle's key: the
+    acknowledged OFFBOARD + arm start of a companion computer works on a signed vehicle; with
+    another key nothing is acknowledged."""
+    from gcs.errors import LinkError
+    from gcs.links.mavlink import MavlinkBoard
+
+    srv, port, _ = signed_sim
+    v = srv.boards.vehicles[0]
+    board = MavlinkBoard(f"udpout:127.0.0.1:{port}", 1, signing_key=KEY, source_system=1,
+                         source_component=191, heartbeat_hz=5.0)  # fmt: skip
+    try:
+        board.start_offboard(timeout_s=10.0)
+        assert _wait(lambda: v.ap.armed)
+        assert board.telemetry() is not None
+        board.command(ARM, 0.0)
+        assert _wait(lambda: not v.ap.armed)
+    finally:
+        board.close()
+    wrong = MavlinkBoard(f"udpout:127.0.0.1:{port}", 1, signing_key=OTHER, source_system=1,
+                         source_component=191, heartbeat_hz=5.0)  # fmt: skip
+    try:
+        with pytest.raises(LinkError):
+            wrong.start_offboard(timeout_s=1.0)
+        assert not v.ap.armed
+    finally:
+        wrong.close()
