@@ -4,14 +4,14 @@ Per frame (:meth:`RingDetector.detect`):
 
 1. For each tracked pattern only a window around its last bounding box (grown by
    ``track_margin``) is loaded into the per-pixel state buffer (that copy is also the reset, see
-   :mod:`gcs.vision._kernels`) and scanned, from the last centre pixel with that pattern's
+   :mod:`gcs.vision._kernels.layout`) and scanned, from the last centre pixel with that pattern's
    threshold; the first black pixel met (the ring) starts a flood fill with on-demand thresholding,
-   then the tests of :func:`gcs.vision._kernels._examine`: minimum size, away from the image
+   then the tests of :func:`gcs.vision._kernels.segment._examine`: minimum size, away from the image
    border, outer roundness (1) on the filled outer ellipse, black fraction of the disc (allowing
    for up to the ID code's white cells), semi-axes (4) from the covariance (3) and the final test
    (5) with tolerance xi, a flood fill of the inner white disc from the centroid (must stay inside
    the ring), its roundness (2), the area ratio (d_i/d_o)^2, concentricity, and (5) for the inner
-   disc; then :func:`gcs.vision._kernels.confirm` (see "Decoys" below).  A tracked pattern
+   disc; then :func:`gcs.vision._kernels.segment.confirm` (see "Decoys" below).  A tracked pattern
    therefore costs only its own area.  A ring that touches the window's rim (it moved farther)
    is left to step 2.
 2. If fewer patterns than ``max_patterns`` were found (or ``max_patterns`` is None: always), the
@@ -21,7 +21,7 @@ Per frame (:meth:`RingDetector.detect`):
    found earlier in the frame keep their labels, so the scan skips them.
 3. Each pattern: sub-pixel outer boundary -> undistortion -> conic -> position and normal
    (:mod:`gcs.vision.pose`), then its ID (:mod:`gcs.vision.ids`).  Steps 2 and 3 are one
-   compiled call (:func:`gcs.vision._kernels.search_frame`), each tracking window another.
+   compiled call (:func:`gcs.vision._kernels.pipeline.search_frame`), each tracking window another.
 
 Adaptive threshold: a found pattern's next threshold is midway between its black and white levels
 (WhyCon takes the segments' mean grey levels; blur biases those towards each other on far
@@ -43,7 +43,7 @@ grows (the anti-aliased, blurred boundary pixels go to the white side); before a
 than its hole (a dark ring with a light hole on a mid-grey wall) even the mid level takes the
 outer boundary pixels as ring.  Both let rings of other ratios pass (12 false positives in
 2 x 180 frames of the unit test's clutter stream).  So a candidate that passed every test is
-accepted only after :func:`gcs.vision._kernels.confirm`: (a) if the scan's threshold is more
+accepted only after :func:`gcs.vision._kernels.segment.confirm`: (a) if the scan's threshold is more
 than ``retest_tol`` of its contrast away from its own mid level (the mean of its core black and
 white levels: the threshold the tracker would use for it in the next frame anyway), it is
 segmented again at that level in a copy of the window around it and must pass all the tests
@@ -394,8 +394,8 @@ class RingDetector:
 
 
 def _detection(v: list[float]) -> Detection:
-    """The Detection of a detection vector (D_* of :func:`gcs.vision._kernels.measure_all`),
-    with its ID decoded (a plain ring reads all sectors black: no ID, nothing to decode)."""
+    """The Detection of a detection vector (D_* of
+    :func:`gcs.vision._kernels.pipeline.measure_all`), with its ID decoded (a plain ring reads all sectors black: no ID, nothing to decode)."""
     pid = None
     angle = None
     if v[kn.D_IDSTAT] == 1.0 and (v[kn.D_BITS] or v[kn.D_UNC]):

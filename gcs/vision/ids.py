@@ -129,7 +129,7 @@ def read_id(
     """Read the code of the pattern at ``position`` [m] with unit ``normal`` (towards the camera)
     in the uint8 image ``gray``; ``black``/``white`` are the pattern's mean grey levels and
     ``minor_axis_px`` the image ellipse's minor semi-axis [px] (eq. 4).  The detector does the
-    same inside one compiled call (:func:`gcs.vision._kernels.measure`)."""
+    same inside one compiled call (:func:`gcs.vision._kernels.pipeline.measure`)."""
     from gcs.vision import _kernels as kn
 
     assert geometry.code_r0 is not None and geometry.code_r1 is not None

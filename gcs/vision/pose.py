@@ -4,8 +4,8 @@ The paper (like the original WhyCon) undistorts only the four ellipse (co-)verti
 precise enough off-axis through a wide lens.  Here instead:
 
 1. sub-pixel points of the *outer* boundary of the black ring are measured across the edge
-   (:func:`gcs.vision._kernels.edge_points`: linear interpolation of the local mid-grey crossing
-   along rows near the left/right sides and along columns near the top/bottom);
+   (:func:`gcs.vision._kernels.edges.edge_points`: linear interpolation of the local mid-grey
+   crossing along rows near the left/right sides and along columns near the top/bottom);
 2. every point is undistorted with the camera's plumb_bob model into normalized coordinates;
 3. a conic Q (eq. 6) is fitted to them by least squares (algebraic fit on normalized points,
    refined by two Sampson re-weightings);
@@ -16,13 +16,14 @@ precise enough off-axis through a wide lens.  Here instead:
 5. The two-fold ambiguity (the +- above) is resolved with the inner white disc: each candidate
    predicts the image of the concentric inner circle (d_i), whose centre perspective shifts away
    from the outer ellipse's centre along the tilt.  The detector measures sub-pixel edge points of
-   the inner disc the same way as the outer ones (:func:`gcs.vision._kernels.inner_edge_points`),
-   undistorts them and takes the candidate whose predicted inner ellipse fits them better (RMS
-   Sampson distance): that uses the inner ellipse's position and shape, from many points.  With
-   fewer than 8 inner points it falls back to the offset between the inner segment's centroid and
-   the outer ellipse's centre.  When the view is nearly frontal both candidates almost coincide,
-   so a wrong choice then costs little; far away (sub-pixel offsets) the choice can still be
-   wrong, see docs/BENCHMARKS.md for the measured rate.
+   the inner disc the same way as the outer ones
+   (:func:`gcs.vision._kernels.edges.inner_edge_points`), undistorts them and takes the
+   candidate whose predicted inner ellipse fits them better (RMS Sampson distance): that uses
+   the inner ellipse's position and shape, from many points.  With fewer than 8 inner points it
+   falls back to the offset between the inner segment's centroid and the outer ellipse's centre.
+   When the view is nearly frontal both candidates almost coincide, so a wrong choice then costs
+   little; far away (sub-pixel offsets) the choice can still be wrong, see docs/BENCHMARKS.md
+   for the measured rate.
 """
 
 from __future__ import annotations
