@@ -354,7 +354,7 @@ def diff(
     json_out: bool = gc.JsonOpt,
 ) -> None:
     """Compare the vehicles' parameters with a file (exit 1 if they differ)."""
-    from gcs.links.ground import _same_value
+    from gcs.links.mav.params import same_value as _same_value
 
     rows = _read_file(file)
     with gc.station(connect, keys, param_encoding=_enc(encoding)) as gs:
@@ -411,7 +411,7 @@ def load(
     """Write the file's values (only those that differ), verify each, persist."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from gcs.links.ground import _same_value
+    from gcs.links.mav.params import same_value as _same_value
 
     rows = _read_file(file)
     with gc.station(connect, keys, param_encoding=_enc(encoding)) as gs:

@@ -115,7 +115,7 @@ def configure(
 
     from gcs.config import load_vehicle
     from gcs.errors import LinkError
-    from gcs.links.ground import _same_value
+    from gcs.links.mav.params import same_value as _same_value
     from gcs.paramdefs import config_to_params
 
     cfg = load_vehicle(vehicle_file)

@@ -5,10 +5,10 @@ SET_ATTITUDE_TARGET (what the onboard loop uses on a PX4-class board).
 URLs are pymavlink connection strings (DESIGN.md): ``udpin:0.0.0.0:14540``,
 ``udpout:127.0.0.1:14580``, ``tcp:host:port``, ``/dev/ttyUSB0`` (with ``baud``).
 
-Parameter values: integer parameters travel either bytewise (the int32 bits in the float
-field; PX4/MAVSDK, advertised by ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE`` in
-AUTOPILOT_VERSION) or C-cast (ArduPilot, plain pymavlink tools).  :func:`param_value` decodes
-either way; :func:`autopilot_bytewise` asks the vehicle which it uses.
+Parameter values: integer parameters travel bytewise (PX4, advertised by
+``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE`` in AUTOPILOT_VERSION) or C-cast (ArduPilot);
+:func:`param_value` and :func:`param_encode` use the one codec, :mod:`gcs.links.mav.params`;
+:func:`autopilot_bytewise` asks the vehicle which it uses.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import struct
 import threading
 import time
 from collections.abc import Callable
@@ -25,10 +24,10 @@ from typing import Any
 from gcs.clock import Clock, WallClock
 from gcs.errors import LinkError
 from gcs.geometry import quat_from_euler
+from gcs.links.mav import params as mp
 from gcs.links.signing import Signer
 from gcs.types import AttitudeSetpoint, BoardTelemetry
 
-INT_PARAM_TYPES = {1, 2, 3, 4, 5, 6}  # MAV_PARAM_TYPE_UINT8 .. INT32
 BOARD_READS = ("ATTITUDE", "DISTANCE_SENSOR", "SYS_STATUS", "HEARTBEAT")
 """The telemetry :class:`MavlinkBoard` itself reads (besides its listeners' messages)."""
 AUTOPILOT_STREAMS = (
@@ -116,21 +115,13 @@ def wait_heartbeat(conn: Any, timeout_s: float = 5.0, sysid: int | None = None) 
 
 
 def param_value(msg: Any, bytewise: bool) -> float | int:
-    """Decode a PARAM_VALUE's value (int types per ``bytewise``)."""
-    if msg.param_type in INT_PARAM_TYPES:
-        if bytewise:
-            return struct.unpack("<i", struct.pack("<f", msg.param_value))[0]
-        return int(msg.param_value)
-    return float(msg.param_value)
+    """Decode a PARAM_VALUE's value (int types per ``bytewise``; :mod:`gcs.links.mav.params`)."""
+    return mp.decode_message(msg, "bytewise" if bytewise else "cast")
 
 
 def param_encode(value: float | int, param_type: int, bytewise: bool) -> float:
-    """The float to put into PARAM_SET.param_value."""
-    if param_type in INT_PARAM_TYPES:
-        if bytewise:
-            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return float(int(value))
-    return float(value)
+    """The float to put into PARAM_SET.param_value (:func:`gcs.links.mav.params.encode_param`)."""
+    return mp.encode_param(value, param_type, "bytewise" if bytewise else "cast")
 
 
 def autopilot_bytewise(conn: Any, target_system: int, timeout_s: float = 3.0) -> bool:

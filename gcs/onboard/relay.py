@@ -13,7 +13,8 @@ speaks MAVLink 2 through pymavlink on ``VehicleConfig.ground.url``.  It sends:
   frame O [m]), ``ERR_X/Y/Z`` (control error, frame I [m]), ``THRUST`` (setpoint 0..1);
 * STATUSTEXT for every failsafe transition and ground-link event (with its reason).
 
-It accepts (to its system id, component 191 or 0): PARAM_REQUEST_LIST / PARAM_REQUEST_READ /
+The link is a :class:`gcs.links.mav.endpoint.ComponentEndpoint` (one encoder, so sequence
+numbers are real).  It accepts (to its system id, component 191 or 0): PARAM_REQUEST_LIST / PARAM_REQUEST_READ /
 PARAM_SET of the FOLL_* parameters, COMMAND_LONG MAV_CMD_DO_FOLLOW (32) and MAV_CMD_NAV_LAND
 (21) (answered with COMMAND_ACK; others MAV_RESULT_UNSUPPORTED), SET_POSITION_TARGET_LOCAL_NED
 (position and/or ``yaw`` honouring the type_mask's YAW_IGNORE bit; see
@@ -36,8 +37,11 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from gcs.clock import Clock
 from gcs.errors import LinkError
+from gcs.links.mav.endpoint import ComponentEndpoint
 from gcs.links.signing import VehicleKey
 from gcs.onboard.failsafe import Mode
 from gcs.onboard.logs import TlogWriter
@@ -68,8 +72,6 @@ class GroundRelay:
         keys: VehicleKey | None = None,
         on_key: Callable[[bytes | None], None] | None = None,
     ) -> None:
-        from pymavlink.dialects.v20 import common as mavlink
-
         self.m = mavlink
         self.sysid = sysid
         self.clock = clock
@@ -78,24 +80,16 @@ class GroundRelay:
         self.params = params  # gcs.onboard.params.OnboardParams: every component-191 parameter
         self.lost_after_s = lost_after_s
         self.status_period = 1.0 / status_hz
-        self.conn = None
         self.url = url
         self.keys = keys
         self.on_key = on_key
-        self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMPID)
-        if url and url != "none":
-            from pymavlink import mavutil
-
-            try:
-                self.conn = mavutil.mavlink_connection(
-                    url, source_system=sysid, source_component=COMPID, autoreconnect=True
-                )
-            except Exception as e:
-                raise LinkError(f"ground link {url}: cannot open: {e}") from None
-            self._mav = self.conn.mav
-            self._mav.robust_parsing = True  # a refused or corrupt frame is BAD_DATA
+        try:
+            self.endpoint = ComponentEndpoint(url, sysid, COMPID)
+        except LinkError as e:
+            raise LinkError(f"ground link {e}") from None
+        self._mav = self.endpoint.mav
         if keys is not None:
-            keys.signer.attach(self._mav)
+            self.endpoint.sign_with(keys.signer)
         self._last_gcs: float | None = None
         self._next_hb = 0.0
         self._next_status = 0.0
@@ -105,13 +99,7 @@ class GroundRelay:
 
     # ------------------------------------------------------------------ sending
     def send(self, msg: Any) -> None:
-        buf = msg.pack(self._mav)
-        self._mav.seq = (self._mav.seq + 1) % 256
-        if self.conn is not None:
-            try:
-                self.conn.write(buf)
-            except OSError as e:  # a ground station that is not there yet is not fatal
-                log.debug("ground link %s: %s", self.url, e)
+        buf = self.endpoint.send(msg)  # a ground station not there yet is not fatal
         if self.tlog is not None:
             self.tlog.write_packet(buf)
         self.sent += 1
@@ -198,17 +186,7 @@ class GroundRelay:
         return self.clock.now() - self._last_gcs <= self.lost_after_s
 
     def poll(self) -> None:
-        if self.conn is None:
-            return
-        for _ in range(100):
-            try:
-                msg = self.conn.recv_match(blocking=False)
-            except OSError:
-                return
-            if msg is None:
-                return
-            if msg.get_type() == "BAD_DATA":
-                continue
+        for msg in self.endpoint.poll():
             self.received += 1
             if self.tlog is not None:
                 self.tlog.write_packet(msg.get_msgbuf())
@@ -296,6 +274,4 @@ class GroundRelay:
             self.targets.set_yaw(math.degrees(yaw))
 
     def close(self) -> None:
-        if self.conn is not None:
-            self.conn.close()
-            self.conn = None
+        self.endpoint.close()
