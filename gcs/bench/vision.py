@@ -1,5 +1,5 @@
 """Ring detector benchmark (``gcs bench vision``): renders sequences with
-:mod:`gcs.sim_vehicle.camera` and times :class:`gcs.vision.detector.RingDetector` on one core
+:mod:`gcs.sim_vehicle.render` and times :class:`gcs.vision.detector.RingDetector` on one core
 (process CPU time of each ``detect`` call), next to OpenCV's ArUco detector
 (``cv2.aruco.ArucoDetector``, DICT_4X4_50, a marker of the same side as the ring's outer
 diameter, at the same poses, rendered by the same ray casting through the same lens) with and
@@ -106,7 +106,7 @@ class _Aruco:
         tex[40:280, 40:280] = marker
         self.tex = tex.astype(np.float32)
         self.tex_scale = 240 / side_m  # texture px per metre
-        from gcs.sim_vehicle.camera import undistortion_map
+        from gcs.sim_vehicle.render import undistortion_map
 
         umap = undistortion_map(camera)
         self.rays = np.dstack([umap.xy, np.ones(umap.xy.shape[:2])]).reshape(-1, 3)
@@ -174,7 +174,7 @@ class _Aruco:
 def _random_pose(rng, cam, dmin, dmax, tilt_deg=35.0, margin_px=12):
     import numpy as np
 
-    from gcs.sim_vehicle.camera import facing_rotation
+    from gcs.sim_vehicle.render import facing_rotation
 
     for _ in range(200):
         D = rng.uniform(dmin, dmax)
@@ -213,7 +213,7 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
     import cv2
     import numpy as np
 
-    from gcs.sim_vehicle.camera import PatternPose, RenderOptions, facing_rotation, render
+    from gcs.sim_vehicle.render import PatternPose, RenderOptions, facing_rotation, render
     from gcs.vision.camera import CameraModel
     from gcs.vision.detector import RingDetector
     from gcs.vision.pattern import PatternGeometry
@@ -229,7 +229,7 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
             cams[name] = CameraModel.load(f)
         else:  # a lens like the Caspa's (k1 ~ -0.3)
             cams[name] = CameraModel.ideal(w, h, math.radians(74), (-0.3, 0.1, 0, 0, -0.014))
-    from gcs.sim_vehicle.camera import undistortion_map
+    from gcs.sim_vehicle.render import undistortion_map
 
     for name, cam in list(cams.items()):
         try:

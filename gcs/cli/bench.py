@@ -92,10 +92,10 @@ def render_bench(
     json_out: bool = typer.Option(False, "--json", help="One JSON object per case per line."),
     frames: int = typer.Option(300, "--frames", help="Frames per case."),
 ) -> None:
-    """Renderer (gcs.sim_vehicle.camera) time per frame on one core, typical scenes."""
-    from gcs.sim_vehicle.camera import benchmark
+    """Renderer (gcs.sim_vehicle.render) time per frame on one core, typical scenes."""
+    from gcs.bench.render import render_times
 
-    results = benchmark(frames)
+    results = render_times(frames)
     if json_out:
         for r in results:
             print_json(r)

@@ -1,7 +1,7 @@
 """``gcs bench onboard``: frame-to-setpoint latency of the onboard loop (issue 6 target: median
 ≤ 2 ms at 640×480).
 
-Frames: a 640×480 sequence rendered once by :func:`gcs.sim_vehicle.camera.render` (the Caspa
+Frames: a 640×480 sequence rendered once by :func:`gcs.sim_vehicle.render.render` (the Caspa
 calibration, a 0.18 m pattern with ID 0 at 2.5 m drifting by a few cm and degrees, additive sensor noise
 of ``--noise`` grey levels: default 2, as the simulator's camera stream renders).
 Timed per frame, on one thread: :meth:`gcs.onboard.loop.OnboardLoop.on_frame` — detection
@@ -96,12 +96,12 @@ def run_bench(frames: int = 300, unique: int = 30, seed: int = 0, noise_std: flo
     from gcs.clock import SimClock
     from gcs.experiments.hover import default_vehicle
     from gcs.geometry import rotation_zyx
-    from gcs.onboard.camera_source import Frame
+    from gcs.onboard.camera_frame import Frame
     from gcs.onboard.failsafe import Mode
     from gcs.onboard.loop import OnboardLoop
     from gcs.onboard.process import TargetFirstDetector, make_detector
     from gcs.onboard.targets import TargetManager, parse_target
-    from gcs.sim_vehicle.camera import PatternPose, RenderOptions, render
+    from gcs.sim_vehicle.render import PatternPose, RenderOptions, render
     from gcs.vision.camera import CameraModel
     from gcs.vision.pattern import PatternGeometry
 

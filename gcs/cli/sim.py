@@ -104,7 +104,8 @@ def sim(
         from gcs.cli.vehicle_flash import sim_bootloader
 
         return sim_bootloader(bootloader, flash_file, list(fault), duration, json_out)
-    from gcs.sim_vehicle.server import SimConfig, SimServer, build_world, write_endpoints_file
+    from gcs.sim_vehicle.endpoints import write_endpoints_file
+    from gcs.sim_vehicle.server import SimConfig, SimServer, build_world
 
     scen = None
     faults = list(fault)

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.sim_vehicle.camera import PatternPose, RenderOptions, facing_rotation, render
+from gcs.sim_vehicle.render import PatternPose, RenderOptions, facing_rotation, render
 from gcs.vision.camera import CameraModel
 from gcs.vision.pattern import PatternGeometry
 from gcs.vision.sensor_model import SensorConstants, SensorModel

@@ -27,62 +27,19 @@ Errors: a URL that cannot be opened raises :class:`gcs.errors.LinkError` (device
 from __future__ import annotations
 
 import logging
-import math
-from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
 from gcs.clock import Clock, WallClock
 from gcs.errors import DataError, LinkError, UsageError
+from gcs.onboard.camera_frame import CameraSource, Frame, SourceStats
+from gcs.onboard.sim_camera import SimCameraSource
 
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = {".png", ".pgm", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm"}
-
-
-@dataclass(frozen=True)
-class Frame:
-    gray: np.ndarray
-    time_s: float
-    seq: int
-
-
-@dataclass
-class SourceStats:
-    """Frames read and dropped, and the measured frame rate [Hz] (last ~2 s of capture times)."""
-
-    frames: int = 0
-    dropped: int = 0
-    _times: deque = field(default_factory=lambda: deque(maxlen=120))
-
-    def add(self, t: float, gap: int = 0) -> None:
-        self.frames += 1
-        self.dropped += max(0, gap)
-        self._times.append(t)
-        while len(self._times) > 2 and self._times[-1] - self._times[0] > 2.0:
-            self._times.popleft()
-
-    @property
-    def fps(self) -> float:
-        if len(self._times) < 2 or self._times[-1] <= self._times[0]:
-            return math.nan
-        return (len(self._times) - 1) / (self._times[-1] - self._times[0])
-
-    def as_dict(self) -> dict[str, float]:
-        return {"frames": self.frames, "dropped": self.dropped, "fps": self.fps}
-
-
-class CameraSource(Protocol):
-    url: str
-    stats: SourceStats
-
-    def read(self) -> Frame | None: ...
-
-    def close(self) -> None: ...
 
 
 def _to_gray(img: np.ndarray) -> np.ndarray:
@@ -260,8 +217,6 @@ def open_camera(
     if url.startswith("v4l2:"):
         return V4l2Source(url, clock)
     if scheme == "sim":
-        from gcs.onboard.sim_camera import SimCameraSource
-
         return SimCameraSource(url, clock, vehicle=vehicle)
     if scheme in ("http", "https", "rtsp", "udp", "tcp"):
         raise UsageError(f"{url}: network video is not supported (use v4l2:, a file or sim://)")

@@ -39,7 +39,7 @@ import numpy as np
 from gcs.clock import Clock
 from gcs.config import VehicleConfig
 from gcs.geometry import quat_from_euler
-from gcs.onboard.camera_source import Frame
+from gcs.onboard.camera_frame import Frame
 from gcs.onboard.controller import ControlOutput, PositionController
 from gcs.onboard.estimator import EstimatorParams, RelativeEstimator
 from gcs.onboard.failsafe import Failsafe, FailsafeInputs, Mode

@@ -44,7 +44,8 @@ from gcs.clock import Clock, ReferenceClock, WallClock
 from gcs.config import BoardProtocol, VehicleConfig
 from gcs.errors import GcsError, LinkError, UsageError
 from gcs.links.signing import VehicleKey, read_key
-from gcs.onboard.camera_source import CameraSource, Frame, open_camera
+from gcs.onboard.camera_frame import CameraSource, Frame
+from gcs.onboard.camera_source import open_camera
 from gcs.onboard.failsafe import Mode
 from gcs.onboard.logs import ExperimentLog, TlogWriter
 from gcs.onboard.loop import OnboardLoop

@@ -37,7 +37,7 @@ import numpy as np
 
 from gcs.clock import Clock
 from gcs.errors import DataError, LinkError, UsageError
-from gcs.onboard.camera_source import Frame, SourceStats
+from gcs.onboard.camera_frame import Frame, SourceStats
 
 HEADER = struct.Struct("<4sIddIHHI")
 MAGIC = b"GCSF"

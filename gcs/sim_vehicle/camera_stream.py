@@ -2,7 +2,7 @@
 
 What a vehicle's camera sees: every *other* vehicle's ring pattern (its config's ``pattern``:
 size, ID, position and facing on the body) and the scenario's static patterns, rendered by
-:func:`gcs.sim_vehicle.camera.render` through the vehicle's calibrated camera model at its mount
+:func:`gcs.sim_vehicle.render.render` through the vehicle's calibrated camera model at its mount
 (config ``camera.mount``), occluded by the other vehicles' bodies (spheres of
 ``BODY_RADIUS_M``) and by obstacles (cylinders and polygon prisms as boxes around them).  An
 ``occlusion`` fault covers the lower part of the image; a ``dropout=camera`` fault stops the
@@ -91,6 +91,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.geometry import FACINGS
+from gcs.sim_vehicle.endpoints import Endpoint
 from gcs.sim_vehicle.world import World
 
 HEADER = struct.Struct("<4sIddIHHI")
@@ -260,7 +261,7 @@ class CameraRig:
         return len(self.cams)
 
     def options(self):
-        from gcs.sim_vehicle.camera import RenderOptions
+        from gcs.sim_vehicle.render import RenderOptions
 
         return RenderOptions(noise_std=NOISE_STD, supersample=self.supersample)
 
@@ -269,7 +270,7 @@ class CameraRig:
         bounding the normalized image box of its undistortion map) and its focal length [px]."""
         f = self._frustum.get(i)
         if f is None:
-            from gcs.sim_vehicle.camera import undistortion_map
+            from gcs.sim_vehicle.render import undistortion_map
 
             cam = self.cams[i].camera
             x0, x1, y0, y1 = undistortion_map(cam).xy_box
@@ -313,7 +314,7 @@ class CameraRig:
         """Patterns and occluders in vehicle i's camera frame (renderer inputs) for the world
         state ``pos`` (N, 3) NED [m], ``att`` (N, 3) roll/pitch/yaw [rad]; culled (see the
         module docstring).  All vehicles' patterns and bodies are transformed at once."""
-        from gcs.sim_vehicle.camera import Box, PatternPose, Sphere
+        from gcs.sim_vehicle.render import Box, PatternPose, Sphere
 
         Rwb, cw, Rcw, nrm, fpx, tp, tb = self._view(i, pos, att)
         _t_pat, R_pat, r_pat = self._pattern_arrays()
@@ -351,11 +352,11 @@ class CameraRig:
         extents (B, 3) and half diagonals (B,)."""
         a = self._frustum.get("packed")
         if a is None:
-            from gcs.sim_vehicle.camera import _geometry_params_of
+            from gcs.sim_vehicle.render import geometry_params_of
             from gcs.vision.pattern import code_word
 
             def params(items: list) -> tuple[np.ndarray, np.ndarray]:
-                gp = np.array([_geometry_params_of(g) for g, _ in items]).reshape(-1, 7)
+                gp = np.array([geometry_params_of(g) for g, _ in items]).reshape(-1, 7)
                 codes = [0 if pid is None else code_word(pid) for _, pid in items]
                 return gp, np.array(codes, dtype=np.int64)
 
@@ -372,13 +373,14 @@ class CameraRig:
         return a
 
     def scene_packed(self, i: int, pos: np.ndarray, att: np.ndarray) -> tuple[np.ndarray, ...]:
-        """:meth:`scene` as the arrays of :func:`gcs.sim_vehicle.camera.render_packed`
+        """:meth:`scene` as the arrays of :func:`gcs.sim_vehicle.render.render_packed`
         (pattern centres, rotations, geometry rows, code words; occluder rows and box corners),
         built without per-object Python objects.  Every value is the float operation of
         :meth:`scene` + the renderer's object-to-array step (the same per-object matrix
         products, batched; tests/unit/test_camera_stream.py checks it bit for bit), so the
         pixels are the same."""
-        from gcs.sim_vehicle.camera import Sphere, _visible_kernel, box_rows, sphere_rows
+        from gcs.sim_vehicle.render import Sphere, box_rows, sphere_rows
+        from gcs.sim_vehicle.render.objects import visible_kernel
 
         Rwb, cw, Rcw, nrm, fpx, tp, tb = self._view(i, pos, att)
         _t_pat, R_pat, r_pat = self._pattern_arrays()
@@ -386,8 +388,8 @@ class CameraRig:
         r_body = np.full(tp.shape[0], BODY_RADIUS_M)
 
         # scene()'s _visible per element (the products t @ nrm.T as there)
-        vis_p = _visible_kernel(tp, tp @ nrm.T, r_pat, fpx, MIN_OBJECT_PX, 0.05)
-        vis_b = _visible_kernel(tb, tb @ nrm.T, r_body, fpx, MIN_OBJECT_PX, BODY_RADIUS_M)
+        vis_p = visible_kernel(tp, tp @ nrm.T, r_pat, fpx, MIN_OBJECT_PX, 0.05)
+        vis_b = visible_kernel(tb, tb @ nrm.T, r_body, fpx, MIN_OBJECT_PX, BODY_RADIUS_M)
         vis_p[i] = vis_b[i] = False
         jp = np.flatnonzero(vis_p)
         pat_t = [tp[jp]]
@@ -397,7 +399,7 @@ class CameraRig:
             # scene() takes one static at a time: stacked products (the same per-item kernels)
             ts = np.matmul(Rcw, (spos - cw)[:, :, None])[:, :, 0]
             tsn = np.matmul(ts[:, None], nrm.T)[:, 0]
-            js = np.flatnonzero(_visible_kernel(ts, tsn, srs, fpx, MIN_OBJECT_PX, 0.05))
+            js = np.flatnonzero(visible_kernel(ts, tsn, srs, fpx, MIN_OBJECT_PX, 0.05))
             pat_t.append(ts[js])
             pat_R.append(Rcw @ sR[js])
             pat_gp.append(sgp[js])
@@ -426,7 +428,7 @@ class CameraRig:
         self, i: int, pos: np.ndarray, att: np.ndarray, k: int, occlusion: float = 0.0
     ) -> np.ndarray:
         """Vehicle i's exposure k of the state (pos, att): an HxW uint8 grey image."""
-        from gcs.sim_vehicle.camera import render_packed
+        from gcs.sim_vehicle.render import render_packed
 
         arrays = self.scene_packed(i, pos, att)
         cam = self.cams[i].camera
@@ -699,8 +701,6 @@ class CameraStreams:
         world.add_step_hook(self._on_step)
 
     def endpoints(self):
-        from gcs.sim_vehicle.server import Endpoint
-
         out = []
         mode = f"{self.pool.workers} render workers" if self.pool else "inline rendering"
         for i, s in enumerate(self.listeners):

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from gcs.errors import LinkError, UsageError
+from gcs.sim_vehicle.endpoints import Endpoint
 from gcs.sim_vehicle.faults import FaultPlan
 from gcs.sim_vehicle.mavlink_vehicle import MavlinkVehicle, VehicleOptions
 from gcs.sim_vehicle.world import World, WorldClock
@@ -71,19 +72,6 @@ class SimConfig:
     mk_tcp_base_port: int | None = None
     render_workers: int | None = None
     camera_supersample: int | None = None
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """One row of the endpoint table: which vehicle, what (``mavlink``, ``camera``, …), where,
-    and the faults injected on it (as written: ``loss=20, outage@2:10-15``)."""
-
-    sysid: int
-    name: str
-    kind: str
-    url: str
-    note: str = ""
-    faults: str = ""
 
 
 class BoardServer(Protocol):
@@ -498,25 +486,3 @@ def build_world(
     if spacing_m != 3.0:
         world.state.pos[:] = World.grid_positions(n, spacing_m)
     return world, None
-
-
-def write_endpoints_file(path: Path, endpoints: list[Endpoint]) -> None:
-    """JSON list of endpoints (written atomically), for scripts and tests."""
-    import json
-
-    doc = {
-        "vehicles": [
-            {
-                "sysid": e.sysid,
-                "name": e.name,
-                "kind": e.kind,
-                "url": e.url,
-                "note": e.note,
-                "faults": e.faults,
-            }
-            for e in endpoints
-        ]
-    }
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    tmp.replace(path)

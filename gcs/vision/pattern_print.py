@@ -1,6 +1,6 @@
 """Printable ring patterns at true physical scale (issue 3, item 4).
 
-The sheet shows the pattern exactly as :mod:`gcs.sim_vehicle.camera` renders it and the
+The sheet shows the pattern exactly as :mod:`gcs.sim_vehicle.render` renders it and the
 detector expects it: a white paper disc of radius ``(1/2 + margin) d_o`` (its outline drawn as a
 thin, light dashed cutting line outside the white margin), the black ring between ``d_i/2`` and
 ``d_o/2``, the white inner disc and, for an ID, the white code sectors

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from gcs.cli.main import app
 from gcs.errors import DataError, UsageError
-from gcs.sim_vehicle.camera import RenderOptions, render_chessboard
+from gcs.sim_vehicle.render import RenderOptions, render_chessboard
 from gcs.vision.calibration import calibrate_images, parse_board
 from gcs.vision.camera import CameraModel
 

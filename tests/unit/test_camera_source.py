@@ -8,7 +8,8 @@ import pytest
 
 from gcs.clock import SimClock
 from gcs.errors import DataError, LinkError, UsageError
-from gcs.onboard.camera_source import FileSource, SourceStats, open_camera
+from gcs.onboard.camera_frame import SourceStats
+from gcs.onboard.camera_source import FileSource, open_camera
 
 
 def _frames(n=5, h=48, w=64):

@@ -34,7 +34,7 @@ def _rig(n: int) -> cs.CameraRig:
 def _unculled_scene(rig: cs.CameraRig, i: int, pos: np.ndarray, att: np.ndarray):
     """The scene without culling: every pattern in front of the camera and every body sphere
     (a plain transcription, rotation by rotation)."""
-    from gcs.sim_vehicle.camera import PatternPose, Sphere
+    from gcs.sim_vehicle.render import PatternPose, Sphere
 
     Rwb = [rotation_zyx(*a) for a in att]
     c = rig.cams[i]
@@ -57,7 +57,7 @@ def _unculled_scene(rig: cs.CameraRig, i: int, pos: np.ndarray, att: np.ndarray)
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_culling_changes_no_pixel(seed):
-    from gcs.sim_vehicle.camera import render
+    from gcs.sim_vehicle.render import render
 
     rng = np.random.default_rng(seed)
     n = 6
@@ -153,7 +153,8 @@ def test_packed_scene_is_bit_identical_to_the_object_scene(seed):
     """CameraRig.scene_packed (arrays straight to the renderer) against scene() + the
     renderer's object-to-array step: every array bit for bit, and the same pixels; random
     states of 7 vehicles around the camera, plain and coded static patterns and boxes."""
-    from gcs.sim_vehicle import camera as C
+    from gcs.sim_vehicle.render import render, undistortion_map
+    from gcs.sim_vehicle.render.objects import scene_arrays, scene_arrays_packed
     from gcs.sim_vehicle.world import StaticPatternPose
     from gcs.vision.pattern import PatternGeometry
 
@@ -179,13 +180,13 @@ def test_packed_scene_is_bit_identical_to_the_object_scene(seed):
         att[:, 2] = rng.uniform(-math.pi, math.pi, size=n)
         for i in range(2):
             cam = rig.cams[i].camera
-            umap = C.undistortion_map(cam)
+            umap = undistortion_map(cam)
             pats, occ = rig.scene(i, pos, att)
             packed = rig.scene_packed(i, pos, att)
             assert packed[0].shape[0] == len(pats) and packed[4].shape[0] == len(occ)
-            ref = C._scene_arrays(cam, umap, pats, occ, opts)
-            got = C._scene_arrays_packed(cam, umap, *packed, opts)
+            ref = scene_arrays(cam, umap, pats, occ, opts)
+            got = scene_arrays_packed(cam, umap, *packed, opts)
             for x, y in zip(ref, got, strict=True):
                 assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
-            img = C.render(cam, pats, opts, rig.frame_rng(i, 3), occluders=occ)
+            img = render(cam, pats, opts, rig.frame_rng(i, 3), occluders=occ)
             np.testing.assert_array_equal(rig.render(i, pos, att, 3), img)

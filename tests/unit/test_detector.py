@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from gcs.sim_vehicle.camera import PatternPose, RenderOptions, facing_rotation, render
+from gcs.sim_vehicle.render import PatternPose, RenderOptions, facing_rotation, render
 from gcs.vision.camera import CameraModel
 from gcs.vision.detector import DetectorParams, RingDetector, threshold_sequence
 from gcs.vision.pattern import PatternGeometry

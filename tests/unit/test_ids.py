@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.sim_vehicle.camera import PatternPose, RenderOptions, facing_rotation, render
+from gcs.sim_vehicle.render import PatternPose, RenderOptions, facing_rotation, render
 from gcs.vision.camera import CameraModel
 from gcs.vision.detector import RingDetector
 from gcs.vision.ids import decode_read, decode_table

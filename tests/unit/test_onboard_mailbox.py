@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.onboard.camera_source import Frame
+from gcs.onboard.camera_frame import Frame
 from gcs.onboard.process import _Mailbox
 
 

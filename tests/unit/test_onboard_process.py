@@ -16,7 +16,7 @@ CAM = CameraModel.ideal(640, 480, np.radians(70.0))
 
 
 def _frames(n=6):
-    from gcs.sim_vehicle.camera import PatternPose, RenderOptions, render
+    from gcs.sim_vehicle.render import PatternPose, RenderOptions, render
 
     face = np.diag([-1.0, 1.0, -1.0])  # the printed face looks back at the camera
     rng = np.random.default_rng(0)

@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.sim_vehicle.camera import PatternPose, RenderOptions, facing_rotation, render
+from gcs.sim_vehicle.render import PatternPose, RenderOptions, facing_rotation, render
 from gcs.vision import _kernels as kn
 from gcs.vision.camera import CameraModel
 from gcs.vision.detector import RingDetector

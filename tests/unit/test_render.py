@@ -1,4 +1,4 @@
-"""Renderer (gcs.sim_vehicle.camera): geometry against the forward camera model, occlusion, IDs,
+"""Renderer (gcs.sim_vehicle.render): geometry against the forward camera model, occlusion, IDs,
 sensor effects.  The checks use CameraModel.project (forward distortion), independent of the
 renderer's cached undistortion map."""
 
@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from gcs.sim_vehicle.camera import (
+from gcs.sim_vehicle.render import (
     Box,
     Clutter,
     PatternPose,
@@ -258,7 +258,7 @@ def test_analytic_coverage_agrees_with_brute_force_supersampling():
 def test_pattern_straddling_the_camera_plane_beside_the_camera_draws_nothing():
     """A pattern 4 m to the left whose disc crosses z = 0 must not leak into the image
     (regression: its bounding box became the whole image and grazing rays got coverage)."""
-    from gcs.sim_vehicle.camera import PatternPose, RenderOptions, render
+    from gcs.sim_vehicle.render import PatternPose, RenderOptions, render
     from gcs.vision.camera import CameraModel
     from gcs.vision.pattern import PatternGeometry
 
@@ -284,7 +284,13 @@ def test_pattern_straddling_the_camera_plane_beside_the_camera_draws_nothing():
 def test_flat_background_fast_finish_gives_the_full_pass_pixels(opts):
     """The fast finish (background pixels copied from the precomputed noisy-background bank,
     only the drawn rects through the noise pass) gives exactly the pixels of the full pass."""
-    from gcs.sim_vehicle import camera as C
+    from gcs.sim_vehicle.render.clutter import clutter_array, draw_clutter, random_clutter
+    from gcs.sim_vehicle.render.effects import blur, finish_frame
+    from gcs.sim_vehicle.render.frame import background_canvas
+    from gcs.sim_vehicle.render.objects import scene_arrays
+    from gcs.sim_vehicle.render.raycast import render_objects
+    from gcs.sim_vehicle.render.scene import replace_options
+    from gcs.vision.pattern import WHYCON_INNER_OUTER_RATIO
 
     poses = [
         PatternPose(G, 7, facing_rotation(0.2, 0.3, 1.0), (0.3, -0.1, 1.6)),
@@ -297,33 +303,34 @@ def test_flat_background_fast_finish_gives_the_full_pass_pixels(opts):
         # ... and by hand: same canvas, blur on the same regions, then the full noise pass
         rng = np.random.default_rng(seed)
         umap = undistortion_map(CAM)
-        canvas = C._background(CAM, opts)
+        canvas = background_canvas(CAM, opts)
         regions: list[list[int]] = []
         if opts.clutter:
-            clutter = C.random_clutter(
+            clutter = random_clutter(
                 opts.clutter, CAM.width, CAM.height, rng,
-                tuple({C.WHYCON_INNER_OUTER_RATIO} | {p.geometry.ratio for p in poses}),
+                tuple({WHYCON_INNER_OUTER_RATIO} | {p.geometry.ratio for p in poses}),
             )  # fmt: skip
-            C._draw_clutter(canvas, C._clutter_array(clutter))
+            draw_clutter(canvas, clutter_array(clutter))
             for c in clutter:
                 e = c.radius_px * 1.42 + 2
                 regions.append([int(c.v - e), int(c.v + e) + 2, int(c.u - e), int(c.u + e) + 2])
-        objs, codes, rects, full = C._scene_arrays(CAM, umap, poses, occ, opts)
-        C._render_objects(canvas, umap.xy, umap.jac, rects, objs, codes, full, opts.supersample)
+        objs, codes, rects, full = scene_arrays(CAM, umap, poses, occ, opts)
+        render_objects(canvas, umap.xy, umap.jac, rects, objs, codes, full, opts.supersample)
         regions.extend([list(map(int, r)) for r in rects])
         if opts.blur_sigma > 0:
-            C._blur(canvas, opts.blur_sigma, regions)
-        slow = C._finish_frame(
-            CAM, canvas, C.replace_options(opts, blur_sigma=0.0), rng, None
-        )  # blur_regions None: every pixel through _finish
+            blur(canvas, opts.blur_sigma, regions)
+        slow = finish_frame(
+            CAM, canvas, replace_options(opts, blur_sigma=0.0), rng, None
+        )  # blur_regions None: every pixel through the full pass
         np.testing.assert_array_equal(fast, slow)
         assert (fast != fast[0, 0]).any()
 
 
 def _scene_arrays_reference(camera, umap, patterns, occluders, options):
-    """The renderer's former per-object scene builder (before the batched one of 2026-12-23),
-    kept verbatim as the reference the batched :func:`C._scene_arrays` must match bit for bit."""
-    import gcs.sim_vehicle.camera as C
+    """A per-object scene builder, written object by object as a plain transcription of the
+    row layout: the reference the batched :func:`scene_arrays` must match bit for bit."""
+    from gcs.sim_vehicle.render import lens as L
+    from gcs.sim_vehicle.render import objects as O
     from gcs.vision.pattern import code_word
 
     rows, codes, rects, full = [], [], [], []
@@ -331,12 +338,12 @@ def _scene_arrays_reference(camera, umap, patterns, occluders, options):
         g = p.geometry
         ro = 0.5 * g.outer_diameter_m
         rp = (0.5 + g.margin) * g.outer_diameter_m
-        ring = p.t + rp * (C._CIRCLE_XY @ p.R[:, :2].T)
-        rect = C._normalized_bbox(camera, umap, ring)
+        ring = p.t + rp * (O.CIRCLE_XY @ p.R[:, :2].T)
+        rect = L.normalized_bbox(camera, umap, ring)
         if rect is None:
             continue
-        row = np.zeros(C._NPAR)
-        row[0] = C._RING
+        row = np.zeros(O.NPAR)
+        row[0] = O.RING
         row[1:4] = p.t
         row[4:7] = p.R[:, 0]
         row[7:10] = p.R[:, 1]
@@ -357,26 +364,26 @@ def _scene_arrays_reference(camera, umap, patterns, occluders, options):
         z = max(float(p.t[2]), 1e-6)
         size_px = 2 * ro * max(camera.fx, camera.fy) / z
         full.append(size_px < options.full_supersample_px)
-        row[31] = 1.0 if size_px >= C._ANALYTIC_CODE_EDGES_PX else 0.0
+        row[31] = 1.0 if size_px >= O.ANALYTIC_CODE_EDGES_PX else 0.0
     for occ in occluders:
-        row = np.zeros(C._NPAR)
+        row = np.zeros(O.NPAR)
         c = np.asarray(occ.center, dtype=np.float64)
         if isinstance(occ, Sphere):
-            row[0] = C._SPHERE
+            row[0] = O.SPHERE
             row[1:4] = c
             row[4] = occ.radius
             row[5] = occ.level
-            corners = c + occ.radius * C._CUBE
+            corners = c + occ.radius * O.CUBE
         else:
             Rb = np.eye(3) if occ.R is None else np.asarray(occ.R, dtype=np.float64)
             he = np.asarray(occ.half_extents, dtype=np.float64)
-            row[0] = C._BOX
+            row[0] = O.BOX
             row[1:4] = c
             row[4:13] = Rb.T.ravel()
             row[13:16] = he
             row[16] = occ.level
-            corners = c + (C._CUBE * he) @ Rb.T
-        rect = C._normalized_bbox(camera, umap, corners)
+            corners = c + (O.CUBE * he) @ Rb.T
+        rect = L.normalized_bbox(camera, umap, corners)
         if rect is None:
             continue
         rows.append(row)
@@ -384,14 +391,14 @@ def _scene_arrays_reference(camera, umap, patterns, occluders, options):
         rects.append(rect)
         full.append(False)
     if not rows:
-        return (np.zeros((0, C._NPAR)), np.zeros(0, np.int64), np.zeros((0, 4), np.int64),
+        return (np.zeros((0, O.NPAR)), np.zeros(0, np.int64), np.zeros((0, 4), np.int64),
                 np.zeros(0, np.bool_))  # fmt: skip
     return (np.array(rows), np.array(codes, dtype=np.int64), np.array(rects, dtype=np.int64),
             np.array(full, dtype=np.bool_))  # fmt: skip
 
 
 def test_batched_scene_arrays_are_bit_identical_to_the_per_object_builder():
-    import gcs.sim_vehicle.camera as C
+    from gcs.sim_vehicle.render.objects import scene_arrays
 
     rng = np.random.default_rng(3)
     umap = undistortion_map(CAM)
@@ -420,7 +427,7 @@ def test_batched_scene_arrays_are_bit_identical_to_the_per_object_builder():
             else:
                 Rb = None if rng.random() < 0.3 else facing_rotation(*rng.uniform(-2, 2, 3))
                 occ.append(Box(c, tuple(rng.uniform(0.05, 1.0, 3)), Rb, float(rng.uniform(0, 99))))
-        got = C._scene_arrays(CAM, umap, pats, occ, opts)
+        got = scene_arrays(CAM, umap, pats, occ, opts)
         ref = _scene_arrays_reference(CAM, umap, pats, occ, opts)
         for a, b in zip(got, ref, strict=True):
             assert a.dtype == b.dtype and a.shape == b.shape

@@ -110,7 +110,7 @@ def test_model_matches_the_detector_on_rendered_frames():
 def test_reliable_and_id_ranges_detected_off_axis_at_their_ends():
     """At the end of the reliable range a tilted, off-axis ID pattern is still detected; at the
     end of the ID range its ID is read; the ranges are ordered ID < reliable < max."""
-    from gcs.sim_vehicle.camera import PatternPose, RenderOptions, facing_rotation, render
+    from gcs.sim_vehicle.render import PatternPose, RenderOptions, facing_rotation, render
     from gcs.vision.detector import RingDetector
 
     g = PatternGeometry(0.18)
