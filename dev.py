@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Set up and run gcs from a clean clone with nothing but Python >= 3.11.
 
-    python3 dev.py demo    # create .venv, install gcs, run the main job (simulated mission)
-    python3 dev.py test    # create .venv, install gcs[test], run ruff and the test suite
+    python3 dev.py setup   # create .venv and install gcs[test] (again if pyproject.toml changed)
+    python3 dev.py demo    # set up, then run the main job (simulated mission)
+    python3 dev.py test    # set up, then run ruff and the test suite
 
 Extra arguments after the command are passed on (to `gcs demo` or to pytest).  The virtual
 environment is created once in .venv and reinstalled when pyproject.toml changes.
@@ -46,7 +47,8 @@ def ensure_env() -> None:
 
 def main(argv: list[str]) -> None:
     if not argv or argv[0] not in {"demo", "test", "setup"}:
-        sys.exit(__doc__)
+        print(__doc__, file=sys.stderr)
+        sys.exit(2)  # usage error
     cmd, rest = argv[0], argv[1:]
     ensure_env()
     if cmd == "demo":

@@ -79,15 +79,27 @@ def _is_experiment_csv(p: Path) -> bool:
     return head.startswith("t_s,") and "mode" in head
 
 
+def _has_logs(p: Path) -> bool:
+    return any(_is_experiment_csv(c) for c in p.glob("*.csv")) or any(p.glob("*.tlog"))
+
+
 def find_runs(root: str | Path) -> list[Path]:
-    """Folders under ``root`` (itself included) holding onboard experiment CSVs or .tlogs."""
+    """Run folders under ``root`` (itself included): a folder with the launcher's ``run.json``,
+    or one holding onboard experiment CSVs or .tlogs; a run's own sub-folders (its vehicles'
+    logs, the simulator's) are part of it, not runs."""
     root = Path(root)
-    if not root.exists():
+    if not root.is_dir():
         raise DataError(f"{root}: no such folder")
-    found = set()
-    for p in [root, *sorted(q for q in root.rglob("*") if q.is_dir())]:
-        if any(_is_experiment_csv(c) for c in p.glob("*.csv")) or any(p.glob("*.tlog")):
-            found.add(p)
+    found: list[Path] = []
+
+    def walk(p: Path) -> None:
+        if (p / "run.json").is_file() or _has_logs(p):
+            found.append(p)
+            return
+        for q in sorted(c for c in p.iterdir() if c.is_dir()):
+            walk(q)
+
+    walk(root)
     return sorted(found)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import typer
 
+from gcs.cli import bench_ground, bench_onboard, bench_planners, bench_sim
 from gcs.cli.common import console, print_json
 
 app = typer.Typer(no_args_is_help=True)
@@ -74,19 +75,6 @@ def vision(
         console.print(note)
 
 
-from gcs.cli import bench_sim as _bench_sim  # noqa: E402  (issue 4: `gcs bench sim`)
-
-_bench_sim.register(app)
-
-from gcs.cli import bench_onboard as _bench_onboard  # noqa: E402  (issue 6: `gcs bench onboard`)
-
-_bench_onboard.register(app)
-
-from gcs.cli import bench_planners as _bench_planners  # noqa: E402  (issues 8/9: `gcs bench planners`)
-
-_bench_planners.register(app)
-
-
 @app.command("render")
 def render_bench(
     json_out: bool = typer.Option(False, "--json", help="One JSON object per case per line."),
@@ -104,6 +92,5 @@ def render_bench(
         console.print(f"{r['case']:55s} median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms")
 
 
-from gcs.cli import bench_ground as _bench_ground  # noqa: E402  (issue 7: `gcs bench ground`)
-
-_bench_ground.register(app)
+for _group in (bench_sim, bench_onboard, bench_planners, bench_ground):
+    _group.register(app)  # each adds its `gcs bench …` commands

@@ -111,7 +111,7 @@ def register(app: typer.Typer) -> None:
             help="Seeds of the FSS cost target over seeds, with its control (default 20, 8 --quick).",
         ),
     ) -> None:
-        """Coverage, FSS and formation planners against the targets of issues 8 and 9."""
+        """Coverage, FSS and formation planners against their targets (docs/BENCHMARKS.md)."""
         from gcs.config import load_scenario
         from gcs.planners import runner
 

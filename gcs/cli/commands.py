@@ -28,7 +28,8 @@ from pathlib import Path
 import typer
 
 from gcs.cli import ground_common as gc
-from gcs.cli.common import EXIT_FAILURE, console, err_console, print_json
+from gcs.cli.common import EXIT_FAILURE, err_console, print_json
+from gcs.cli.tables import Col, print_table
 
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
@@ -70,9 +71,8 @@ def _run(
                 target_component=component,
             )  # fmt: skip
         for s in missing:
-            results[s] = CommandResult(
-                sysid=s, ok=False, message=gs.missing_message([s], wait).split(" on ")[0]
-            )
+            why = gs.missing_message([s], wait).split(f"vehicle {s}", 1)[-1]
+            results[s] = CommandResult(sysid=s, ok=False, message="not heard" + why)
         spread = spread_s(results)
     rows = [results[s] for s in sorted(results)]
     if json_out:
@@ -93,31 +93,31 @@ def _run(
                 "spread_ms": 1000 * spread,
             }
         )
-    else:
-        from rich.table import Table
+    elif len(rows) > 1 or all(r.ok for r in rows):  # one failed vehicle: its error says it all
+        from rich.text import Text
 
-        t = Table(title=f"{what}: {sum(r.ok for r in rows)}/{len(rows)} ok")
-        for col in ("sysid", "result", "attempts", "rtt [ms]", "detail"):
-            t.add_column(
-                col, justify="right" if col in ("sysid", "attempts", "rtt [ms]") else "left"
-            )
-        for r in rows:
-            t.add_row(
-                str(r.sysid),
-                f"[green]{r.result_name}[/]" if r.ok else f"[bold red]{r.result_name}[/]",
-                str(r.attempts),
-                "—" if r.rtt_s is None else f"{1000 * r.rtt_s:.1f}",
-                r.message,
-            )
-        console.print(t)
+        cols = [Col("sysid", "right"), Col("result"), Col("tries", "right"),
+                Col("rtt ms", "right"), Col("detail")]  # fmt: skip
+        print_table(
+            cols,
+            [
+                [
+                    str(r.sysid),
+                    Text(r.result_name, style="green" if r.ok else "bold red"),
+                    str(r.attempts),
+                    "—" if r.rtt_s is None else f"{1000 * r.rtt_s:.1f}",
+                    r.message,
+                ]
+                for r in rows
+            ],
+            title=f"{what}: {sum(r.ok for r in rows)}/{len(rows)} ok",
+        )
         if len(rows) > 1:
             err_console.print(f"sent to {len(rows)} vehicles within {1000 * spread:.2f} ms")
-    failed = [r.sysid for r in rows if not r.ok]
-    if failed:
-        err_console.print(
-            f"[bold red]error:[/] {what} failed on vehicle {', '.join(map(str, failed))}",
-            highlight=False,
-        )
+    failed = [r for r in rows if not r.ok]
+    if failed:  # one line, each vehicle with its reason
+        why = "; vehicle ".join(f"{r.sysid}: {r.message or r.result_name}" for r in failed)
+        err_console.print(f"[bold red]error:[/] {what} failed on vehicle {why}", highlight=False)
         raise typer.Exit(EXIT_FAILURE)
 
 

@@ -15,10 +15,11 @@ talks only through the real protocols:
    simulator's body occluder (a 0.1 m sphere) hides the ring's lower half from behind and the
    detector never finds it (the reason the first version of this demo never tracked);
 3. the ground station (this process) on a free UDP port that the onboard computers
-   (component 191) and the simulated autopilots (component 1) send to: a live view (a rich
-   table per vehicle: onboard mode, height, patterns seen, camera distance to the followed
-   pattern, control error, and a top-view strip of the chain), or with ``--headless`` a
-   progress line every ``--every`` seconds;
+   (component 191) and the simulated autopilots (component 1) send to: a live view (a row
+   per vehicle: onboard mode, height, patterns seen, camera distance to the followed
+   pattern, control error, and a top-view strip of the chain), or, with ``--headless`` or
+   when stdout is not a terminal, a line per event (a mode change, a status text) and a line
+   per vehicle every ``--every`` seconds;
 4. after ``--duration`` seconds of flight MAV_CMD_NAV_LAND to every onboard computer; the
    onboards descend, report LANDED and exit; then every process is stopped (the launcher:
    SIGTERM to each process group, then SIGKILL) and the report is written (``gcs report``).
@@ -51,6 +52,7 @@ from typing import Any
 import typer
 
 from gcs.cli.common import EXIT_FAILURE, console, err_console, fail, print_json
+from gcs.cli.progress import progress
 
 SPACING_M = 2.5
 HEIGHT_M = 1.5
@@ -218,17 +220,18 @@ def _follow_id(target: str) -> int | None:
     return None
 
 
-def _view(gs: Any, mon: Monitor, vehicles: list, t_flight: float, duration: float) -> Any:
-    """The live view: a table per vehicle and a top-view strip of the chain."""
+def _view(gs: Any, mon: Monitor, vehicles: list, t_flight: float, duration: float,
+          width: int | None = 80) -> Any:  # fmt: skip
+    """The live view: a row per vehicle and a top-view strip of the chain, within ``width``."""
     from rich.console import Group
-    from rich.table import Table
     from rich.text import Text
 
+    from gcs.cli.tables import Col, render
+
     states, snap = gs.vehicles(), mon.snapshot()
-    t = Table(title=f"gcs demo — 3 MAVs in line, t = {t_flight:4.1f} / {duration:g} s")
-    for col in ("MAV", "role", "onboard mode", "height [m]", "sees", "distance [m]", "|e| [m]",
-                "last message"):  # fmt: skip
-        t.add_column(col)
+    cols = [Col("MAV", "right"), "role", "mode", Col("h m", "right"), "sees",
+            Col("d m", "right"), Col("|e| m", "right"), "last message"]  # fmt: skip
+    rows = []
     strip_pos: list[tuple[float, str]] = []
     for k, (cfg, p0, tgt, role) in enumerate(vehicles):
         s = cfg.sysid
@@ -239,41 +242,60 @@ def _view(gs: Any, mon: Monitor, vehicles: list, t_flight: float, duration: floa
         alt = None if st is None else st.altitude_m
         mode = sn.get("mode", "—")
         style = {"track": "green", "coast": "yellow", "hold": "bold red"}.get(mode, "")
-        t.add_row(
-            str(s), role, f"[{style}]{mode}[/]" if style else mode,
+        rows.append([
+            str(s), role, Text(mode, style=style),
             "—" if alt is None else f"{alt:.2f}",
             ",".join("?" if i == 255 else str(i) for i in sorted(seen)) or "—",
             "—" if dist is None else f"{dist:.2f}",
             "—" if sn.get("err_m") is None else f"{sn['err_m']:.2f}",
             (sn.get("text") or "")[:40],
-        )  # fmt: skip
+        ])  # fmt: skip
         if st is not None and st.position_ned_m is not None:
             strip_pos.append((p0[0] + st.position_ned_m[0], "LF"[k > 0] + (str(k) if k else "")))
-    width = 60
-    line = [" "] * width
-    for north, label in strip_pos:  # north from 0 (left) to 12 m (right)
-        i = round(north / 12.0 * (width - 3))
-        for j, ch in enumerate(label):
-            if 0 <= i + j < width:
+    title = f"gcs demo: 3 MAVs in line, t = {t_flight:4.1f} / {duration:g} s"
+    lines = render(cols, rows, title=title, width=width)
+    label = "top view, north → (0…12 m): |"
+    n = max(12, min(60, (width or 200) - len(label) - 1))
+    line = [" "] * n
+    for north, name in strip_pos:  # north from 0 (left) to 12 m (right)
+        i = round(north / 12.0 * (n - 3))
+        for j, ch in enumerate(name):
+            if 0 <= i + j < n:
                 line[i + j] = ch
-    strip = Text("top view, north → (0…12 m): |" + "".join(line) + "|", style="cyan")
-    return Group(t, strip)
+    return Group(*lines, Text(label + "".join(line) + "|", style="cyan"))
 
 
-def _progress(gs: Any, mon: Monitor, vehicles: list, t_flight: float) -> str:
+def _events(mon: Monitor, vehicles: list, seen: dict[int, tuple[str, str]], t: float) -> list[str]:
+    """Lines for what changed since ``seen`` (updated): onboard modes and status texts."""
+    out = []
+    snap = mon.snapshot()
+    for cfg, *_ in vehicles:
+        sn = snap.get(cfg.sysid, {})
+        now = (sn.get("mode", "—"), sn.get("text", ""))
+        before = seen.get(cfg.sysid, ("—", ""))
+        if now[0] != before[0]:
+            out.append(f"t={t:5.1f} s  {cfg.name}: mode {before[0]} → {now[0]}")
+        if now[1] and now[1] != before[1]:
+            out.append(f"t={t:5.1f} s  {cfg.name}: {now[1]}")
+        seen[cfg.sysid] = now
+    return out
+
+
+def _progress(gs: Any, mon: Monitor, vehicles: list, t_flight: float) -> list[str]:
+    """One line per vehicle: onboard mode, height, distance to the followed pattern."""
     states, snap = gs.vehicles(), mon.snapshot()
-    parts = []
+    lines = []
     for cfg, _p0, tgt, _role in vehicles:
         s = cfg.sysid
         st, sn = states.get(s), snap.get(s, {})
         alt = None if st is None else st.altitude_m
         fid = _follow_id(tgt)
         dist = sn.get("seen", {}).get(fid) if fid is not None else None
-        txt = f"{cfg.name}: {sn.get('mode', '—')} h {alt or 0:.1f} m"
+        txt = f"t={t_flight:5.1f} s  {cfg.name}: {sn.get('mode', '—')}, h {alt or 0:.2f} m"
         if fid is not None:
-            txt += " d " + ("—" if dist is None else f"{dist:.2f}") + " m"
-        parts.append(txt)
-    return f"t={t_flight:5.1f} s  " + "  |  ".join(parts)
+            txt += ", pattern " + ("not seen" if dist is None else f"{dist:.2f} m ahead")
+        lines.append(txt)
+    return lines
 
 
 def formation_errors(
@@ -307,12 +329,18 @@ def formation_errors(
 
 
 def demo(
-    headless: bool = typer.Option(False, "--headless", help="No live view; progress lines."),
+    headless: bool = typer.Option(
+        False,
+        "--headless",
+        help="No live view: a line per event (also when stdout is not a terminal).",
+    ),
     duration: float = typer.Option(
         40.0, "--duration", min=5.0, help="Flight time before landing [s]."
     ),
     out: Path | None = typer.Option(None, "--out", help="Run folder (default runs/STAMP-demo)."),
-    every: float = typer.Option(5.0, "--every", min=0.5, help="--headless: seconds per line."),
+    every: float = typer.Option(
+        5.0, "--every", min=0.5, help="Without the live view: seconds between progress lines."
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print the run summary as JSON."),
 ) -> None:
     """Simulate 3 vehicles in line: take off, the leader flies, the followers keep spacing."""
@@ -336,7 +364,10 @@ def demo(
     try:
         with GroundStation([f"udpin:127.0.0.1:{port}"], keys={}) as gs:
             err_console.print(f"demo: starting gcs sim + 3 onboard processes in {run_dir}")
-            with Launch(spec, run_dir=run_dir) as run, Monitor(gs, sysids, run.sim_time) as mon:
+            starting = progress("demo: starting", enabled=not json_out)
+            with starting as step, Launch(spec, run_dir=run_dir) as run, \
+                    Monitor(gs, sysids, run.sim_time) as mon:  # fmt: skip
+                step.done()
                 t_ready_sim = run.sim_time()
                 err_console.print("demo: all processes up; taking off")
                 t0 = time.monotonic()
@@ -345,21 +376,28 @@ def demo(
                     ok = run.sim is not None and run.sim.poll() is None
                     return ok and all(p.poll() is None for p in run.onboards.values())
 
-                if headless:
-                    next_line = t0
+                if headless or not console.is_terminal:  # line per event, and per --every s
+                    out = err_console if json_out else console
+                    next_line, last = t0, {}
                     while (tf := time.monotonic() - t0) < duration and alive():
+                        for ev in _events(mon, vehicles, last, tf):
+                            out.print(ev, highlight=False, soft_wrap=True)
                         if time.monotonic() >= next_line:
                             next_line += every
-                            err_console.print(_progress(gs, mon, vehicles, tf), highlight=False)
+                            for line in _progress(gs, mon, vehicles, tf):
+                                out.print(line, highlight=False, soft_wrap=True)
                         time.sleep(0.1)
                 else:
                     from rich.live import Live
 
-                    with Live(_view(gs, mon, vehicles, 0.0, duration), console=console,
-                              refresh_per_second=4, transient=False) as live:  # fmt: skip
+                    def view(tf: float) -> Any:
+                        return _view(gs, mon, vehicles, tf, duration, console.width)
+
+                    with Live(view(0.0), console=console, refresh_per_second=4,
+                              transient=False) as live:  # fmt: skip
                         while (tf := time.monotonic() - t0) < duration and alive():
                             time.sleep(0.25)
-                            live.update(_view(gs, mon, vehicles, tf, duration))
+                            live.update(view(tf))
                 for name, p in run.onboards.items():
                     if p.poll() is not None:
                         problems.append(f"onboard {name} ended early (exit {p.returncode}; "
@@ -379,8 +417,10 @@ def demo(
                     p.poll() is None for p in run.onboards.values()
                 ):
                     time.sleep(0.2)
-                if headless:
-                    err_console.print(_progress(gs, mon, vehicles, time.monotonic() - t0))
+                if headless or not console.is_terminal:
+                    for line in _progress(gs, mon, vehicles, time.monotonic() - t0):
+                        (err_console if json_out else console).print(line, highlight=False,
+                                                                     soft_wrap=True)  # fmt: skip
                 offsets = mon.clock_offsets()
     except KeyboardInterrupt:
         interrupted = True

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from gcs.cli import experiment_hover
 from gcs.cli.common import console, err_console, print_json
 from gcs.errors import UsageError
 
@@ -161,6 +162,4 @@ def sensor_model(
     console.print(t2)
 
 
-from gcs.cli import experiment_hover as _experiment_hover  # noqa: E402  (issue 6: hover)
-
-_experiment_hover.register(app)
+experiment_hover.register(app)  # `gcs experiment hover`

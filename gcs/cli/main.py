@@ -14,6 +14,7 @@ import sys
 import typer
 
 from gcs import __version__
+from gcs.cli import helpstyle
 from gcs.cli.common import EXIT_USAGE, err_console
 from gcs.errors import GcsError
 
@@ -31,7 +32,7 @@ _GROUPS: list[tuple[str | None, str, str]] = [
     ("keys", "gcs.cli.keys", "MAVLink 2 signing keys: generate, install, list."),
     ("plan", "gcs.cli.plan", "Plan formation, FSS and coverage missions offline (Sect. 6)."),
     (None, "gcs.cli.report", "Report of a run: PNG plots and a Markdown summary."),
-    ("logs", "gcs.cli.logs", "Find run logs (onboard .csv/.tlog folders)."),
+    ("logs", "gcs.cli.logs", "Runs and their logs: list, show, export (CSV, MCAP)."),
     (None, "gcs.cli.detect", "Find ring patterns in images, folders and videos."),
     ("pattern", "gcs.cli.pattern", "Printable ring patterns (with IDs) at true scale."),
     ("camera", "gcs.cli.camera", "Camera calibration (chessboard) to ROS camera_info YAML."),
@@ -40,6 +41,7 @@ _GROUPS: list[tuple[str | None, str, str]] = [
     ("bench", "gcs.cli.bench", "Benchmarks: vision, render, sim, onboard, ground, planners."),
 ]
 
+helpstyle.install()
 app = typer.Typer(
     name="gcs",
     help=(
@@ -62,7 +64,12 @@ def _version(value: bool) -> None:
 @app.callback()
 def _root(
     verbose: int = typer.Option(
-        0, "--verbose", "-v", count=True, help="More log output on stderr (-v info, -vv debug)."
+        0,
+        "--verbose",
+        "-v",
+        count=True,
+        show_default=False,
+        help="More log output on stderr (-v info, -vv debug).",
     ),
     version: bool = typer.Option(
         False, "--version", callback=_version, is_eager=True, help="Print the version and exit."

@@ -16,10 +16,12 @@ from typing import Any
 import typer
 
 from gcs.cli import ground_common as gc
+from gcs.cli import mission_run
 from gcs.cli.common import EXIT_FAILURE, console, err_console, print_json
 from gcs.errors import UsageError
 
 app = typer.Typer(no_args_is_help=True, help="Missions: upload, download, clear (WPL 110 / JSON).")
+app.add_typer(mission_run.run_app, name="run")
 
 
 def _report(what: str, results: dict[int, str | None], json_out: bool, extra: dict | None = None):
@@ -199,6 +201,3 @@ def clear(
     for s in missing:
         results[s] = f"nothing heard within {wait:g} s"
     _report("clear", results, json_out)
-
-
-from gcs.cli import mission_run  # noqa: E402,F401

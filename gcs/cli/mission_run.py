@@ -23,10 +23,8 @@ from typing import Any
 import typer
 
 from gcs.cli.common import console, err_console, print_json
-from gcs.cli.mission import app
 
 run_app = typer.Typer(no_args_is_help=True, help="Fly a planned mission in the simulator.")
-app.add_typer(run_app, name="run")
 
 SpeedOpt = typer.Option(1.0, "--speed", min=0.1, max=20.0, help="Simulated s per wall second.")
 RunsOpt = typer.Option(Path("runs"), "--runs", help="Folder for the run directories.")
@@ -70,7 +68,7 @@ def formation(
     no_report: bool = NoReportOpt,
     json_out: bool = JsonOpt,
 ) -> None:
-    """Leader–follower formation: the MPC at 10 Hz from the reported states (issue 8)."""
+    """Leader–follower formation: the MPC at 10 Hz from the reported states."""
     from gcs.experiments import flight_formation
 
     opt = flight_formation.FormationFlightOptions(
@@ -96,7 +94,7 @@ def fss(
     no_report: bool = NoReportOpt,
     json_out: bool = JsonOpt,
 ) -> None:
-    """Tangible FSS with the simulated vehicles; Fig. 26 from the flight (issue 9)."""
+    """Tangible FSS with the simulated vehicles; Fig. 26 from the flight."""
     from gcs.cli.common import EXIT_USAGE, fail
     from gcs.experiments import flight_swarm
 
@@ -118,7 +116,7 @@ def coverage(
     no_report: bool = NoReportOpt,
     json_out: bool = JsonOpt,
 ) -> None:
-    """PSO coverage: plan, upload the missions, fly them (issue 9)."""
+    """PSO coverage: plan, upload the missions, fly them."""
     from gcs.experiments import flight_swarm
 
     opt = flight_swarm.SwarmFlightOptions(

@@ -19,6 +19,7 @@ import typer
 
 from gcs.cli import ground_common as gc
 from gcs.cli.common import EXIT_FAILURE, console, err_console, print_json
+from gcs.cli.tables import Col, print_table
 from gcs.errors import DataError, UsageError
 
 app = typer.Typer(
@@ -94,17 +95,15 @@ def list_(
                 "failed": {str(s): m for s, m in failed.items()},
             }
         )
-    else:
-        from rich.table import Table
-
-        t = Table(title=f"parameters of vehicle {', '.join(map(str, sorted(ok))) or '—'}")
-        for c in ("sysid", "name", "value", "type"):
-            t.add_column(c)
-        for s, ps in sorted(ok.items()):
-            for n, p in sorted(ps.items()):
-                if fnmatch.fnmatchcase(n, pat):
-                    t.add_row(str(s), n, _show(p.value), p.type_name)
-        console.print(t)
+    elif ok:
+        rows = [
+            [str(s), n, _show(p.value), p.type_name]
+            for s, ps in sorted(ok.items())
+            for n, p in sorted(ps.items())
+            if fnmatch.fnmatchcase(n, pat)
+        ]
+        print_table([Col("sysid", "right"), "name", Col("value", "right"), "type"], rows,
+                    title=f"parameters of vehicle {', '.join(map(str, sorted(ok)))}")  # fmt: skip
         err_console.print(
             ", ".join(f"vehicle {s}: {len(ps)} parameters" for s, ps in sorted(ok.items()))
         )
@@ -230,21 +229,20 @@ def _report_writes(per_vehicle: dict[int, tuple[list[Any], str | None]], json_ou
                 "failed": {str(s): m for s, m in failed.items()},
             }
         )
-    else:
-        from rich.table import Table
+    elif rows:
+        from rich.text import Text
 
-        t = Table(title="parameter writes")
-        for c in ("sysid", "name", "wanted", "vehicle has", "result"):
-            t.add_column(c)
-        for s, r in rows:
-            t.add_row(
-                str(s),
-                r.name,
-                _show(r.wanted),
-                "—" if r.got is None else _show(r.got),
-                "[green]applied[/]" if r.ok else f"[bold red]NOT APPLIED[/] {r.message}",
-            )
-        console.print(t)
+        print_table(
+            [Col("sysid", "right"), "name", Col("wanted", "right"), Col("vehicle has", "right"),
+             "result"],
+            [
+                [str(s), r.name, _show(r.wanted), "—" if r.got is None else _show(r.got),
+                 Text("applied", style="green") if r.ok
+                 else Text.assemble(("NOT APPLIED", "bold red"), f" {r.message}")]
+                for s, r in rows
+            ],
+            title="parameter writes",
+        )  # fmt: skip
     return failed
 
 
@@ -379,15 +377,17 @@ def diff(
                 "failed": {str(s): m for s, m in failed.items()},
             }
         )
-    else:
-        from rich.table import Table
-
-        t = Table(title=f"{file} vs vehicle(s): {len(diffs)} difference(s)")
-        for c in ("sysid", "name", "file", "vehicle", ""):
-            t.add_column(c)
-        for s, n, fv, vv, w in diffs:
-            t.add_row(str(s), n, _show(fv), "—" if vv is None else _show(vv), w)
-        console.print(t)
+    elif diffs:
+        print_table(
+            [Col("sysid", "right"), "name", Col("file", "right"), Col("vehicle", "right"), ""],
+            [[str(s), n, _show(fv), "—" if vv is None else _show(vv), w]
+             for s, n, fv, vv, w in diffs],
+            title=f"{file} vs vehicle(s): {len(diffs)} difference(s)",
+        )  # fmt: skip
+    elif ok:
+        console.print(
+            f"{file}: no differences on vehicle {', '.join(map(str, sorted(ok)))}", highlight=False
+        )
     _fail_if(failed, "diff")
     if diffs:
         raise typer.Exit(EXIT_FAILURE)

@@ -24,7 +24,6 @@ from typing import Any
 import typer
 
 from gcs.cli.common import EXIT_FAILURE, console, err_console, print_json
-from gcs.cli.vehicle import app
 from gcs.errors import DataError, GcsError, UsageError
 
 
@@ -73,7 +72,6 @@ def _fmt_version(v: tuple[int, int, int] | None) -> str:
     return "unknown" if v is None else ".".join(str(x) for x in v)
 
 
-@app.command("flash")
 def flash(
     firmware: Path = typer.Argument(
         ..., help="Firmware file: Intel HEX (.hex, MikroKopter) or .px4 (PX4 bootloader boards)."

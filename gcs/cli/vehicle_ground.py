@@ -18,19 +18,19 @@ import typer
 
 from gcs.cli import ground_common as gc
 from gcs.cli.common import EXIT_FAILURE, console, err_console, print_json
-from gcs.cli.vehicle import app
+from gcs.cli.tables import Col, WideOpt, print_table
 from gcs.errors import UsageError
 
 _MAV_TYPES = {1: "fixed wing", 2: "quadrotor", 6: "GCS", 13: "hexarotor", 18: "onboard", 27: "ADSB"}
 _AUTOPILOTS = {0: "generic", 3: "ArduPilot", 8: "—", 12: "PX4"}
 
 
-@app.command("list")
 def list_vehicles(
     connect: list[str] = gc.ConnectOpt,
     wait: float = gc.WaitOpt,
     keys: Path | None = gc.KeysOpt,
     json_out: bool = gc.JsonOpt,
+    wide: bool = WideOpt,
 ) -> None:
     """List the vehicles that answer (heartbeats within --wait)."""
     import time
@@ -46,36 +46,21 @@ def list_vehicles(
                     "rejected_unsigned": {str(k): v for k, v in rejected.items()},
                 }
             )
-        else:
-            from rich.table import Table
-
-            t = Table(title=f"{len(states)} vehicle(s) on {', '.join(gs.urls)}")
-            for c in (
-                "sysid",
-                "components",
-                "autopilot",
-                "mode",
-                "armed",
-                "link",
-                "signed",
-                "heard",
-            ):
-                t.add_column(c)
+        elif states:
+            rows = []
             for s, st in states.items():
                 comps = ", ".join(
                     f"{c} ({_MAV_TYPES.get(ty, ty)})" for c, ty in sorted(st.components.items())
                 )
-                t.add_row(
-                    str(s),
-                    comps,
-                    _AUTOPILOTS.get(st.autopilot, str(st.autopilot)),
-                    st.mode,
-                    gc.fmt(st.armed),
-                    f"{st.link} ← {st.address}",
-                    "yes" if st.signed else "no",
+                rows.append([
+                    str(s), comps, _AUTOPILOTS.get(st.autopilot, str(st.autopilot)), st.mode,
+                    gc.fmt(st.armed), f"{st.link} ← {st.address}", "yes" if st.signed else "no",
                     f"{st.age_s(now):.1f} s ago",
-                )
-            console.print(t)
+                ])  # fmt: skip
+            cols = [Col("sysid", "right"), "components", "autopilot", "mode", "armed", "link",
+                    "signed", "heard"]  # fmt: skip
+            print_table(cols, rows, title=f"{len(states)} vehicle(s) on {', '.join(gs.urls)}",
+                        wide=wide)  # fmt: skip
         for s, n in sorted(rejected.items()):
             err_console.print(
                 f"vehicle {s}: ignored {n} unsigned or badly signed messages (key mismatch?)"
@@ -94,7 +79,6 @@ def _show(v: Any) -> str:
     return str(v) if isinstance(v, int) else f"{v:.6g}"
 
 
-@app.command("configure")
 def configure(
     vehicle_file: Path = typer.Argument(..., help="Vehicle TOML (hil_configs/vehicles/…)."),
     sysid: int | None = typer.Option(None, "--sysid", "-s", help="Override the file's sysid."),

@@ -24,7 +24,6 @@ from pathlib import Path
 import typer
 
 from gcs.cli.common import err_console, print_json
-from gcs.cli.vehicle import app
 from gcs.errors import LinkError, UsageError
 
 MAX_BENCH_ANGLE_DEG = 5.0
@@ -140,7 +139,6 @@ def _snapshot(board) -> dict:
     return out
 
 
-@app.command("info")
 def info(
     link: str = typer.Option(None, "--link", "-l", help=_LINK_HELP),
     sim_file: Path = typer.Option(None, "--sim-file", help="Endpoint file of `gcs sim`."),
@@ -174,7 +172,6 @@ def info(
     Console().print(tab)
 
 
-@app.command("telemetry")
 def telemetry(
     link: str = typer.Option(None, "--link", "-l", help=_LINK_HELP),
     sim_file: Path = typer.Option(None, "--sim-file", help="Endpoint file of `gcs sim`."),
@@ -250,7 +247,6 @@ def _motor_check(step: str, motors: list[float] | None) -> str:
     return "ok" if diff > 0 else "WRONG SIGN"
 
 
-@app.command("bench")
 def bench(
     link: str = typer.Option(None, "--link", "-l", help=_LINK_HELP),
     sim_file: Path = typer.Option(None, "--sim-file", help="Endpoint file of `gcs sim`."),

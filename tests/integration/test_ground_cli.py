@@ -84,8 +84,11 @@ def test_status_json_and_table():
 def test_status_nothing_answers_and_wrong_sysid():
     port = free_udp_port()
     p = run(port, "status", wait=0.5)
-    assert p.returncode == 1
+    assert p.returncode == 1 and p.stdout == ""  # no empty table after the error
     assert errors(p) == [f"error: no vehicle answered within 0.5 s on udpin:127.0.0.1:{port}"]
+    for cmd in (["vehicle", "list"], ["params", "list", "--sysid", "1"]):
+        p = run(port, *cmd, wait=0.3)
+        assert p.returncode == 1 and p.stdout.strip() == "", cmd
     with mk(1, port):
         p = run(port, "status", "--sysid", "7", wait=0.6)
         assert p.returncode == 1
@@ -112,9 +115,10 @@ def test_status_watch_marks_stale_rows():
         threading.Thread(target=silence_when_seen, daemon=True).start()
         out, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err
-        last = out.split("vehicle(s) on")[-1]
-        lines = {ln.split("│")[1].strip(): ln for ln in last.splitlines() if ln.count("│") > 5}
+        # stdout is a pipe: one line per vehicle per second, the last of each tells its state
+        lines = {ln.split("sysid=")[1].split()[0]: ln for ln in out.splitlines() if "sysid=" in ln}
         assert "STALE" in lines["2"] and "STALE" not in lines["1"]
+        assert all(len(ln) <= 200 for ln in out.splitlines())
 
 
 # ---- commands
@@ -134,15 +138,22 @@ def test_arm_all_and_refused_and_timeout():
         assert res[1]["ok"] and f[1].armed
         assert res[2]["result"] == "DENIED" and not res[2]["ok"]
         assert res[3]["result"] == "NO_ACK" and res[3]["attempts"] == 3
-        assert errors(p) == ["error: arm failed on vehicle 2, 3"]
+        assert errors(p) == [
+            "error: arm failed on vehicle 2: refused: DENIED; vehicle 3: no COMMAND_ACK after 3 "
+            "attempts (0.2 s each)"
+        ]
         p = run(port, "disarm", "--sysid", "1")
         assert p.returncode == 0 and not f[1].armed and "ACCEPTED" in p.stdout
         p = run(port, "hold", wait=0.6)  # several vehicles, none named
         assert p.returncode == 2 and "several vehicles answer (" in errors(p)[0]
         p = run(port, "estop", "--sysid", "1", "--sysid", "9", wait=0.6)
         assert p.returncode == 1
-        assert "NOT_HEARD" in p.stdout and "nothing heard from vehicle 9" in p.stdout
-        assert errors(p) == ["error: estop failed on vehicle 9"]
+        assert "NOT_HEARD" in p.stdout and "not heard within 0.6 s" in p.stdout
+        [e] = errors(p)
+        assert e.startswith("error: estop failed on vehicle 9: not heard within 0.6 s on udpin:")
+        p = run(port, "arm", "--sysid", "9", wait=0.3)  # the reason, and no table of one failure
+        assert p.returncode == 1 and p.stdout == ""
+        assert errors(p)[0].startswith("error: arm failed on vehicle 9: not heard within 0.3 s")
         assert f[1].commands[-1][1] == 400
 
 
@@ -203,7 +214,11 @@ def test_params_list_get_set_save_diff_load(tmp_path):
         saved = tmp_path / "all.params"
         p = run(port, "params", "save", str(saved), "--all")
         assert p.returncode == 0 and saved.read_text().count("\tCTL_KP\t") == 2
-        assert run(port, "params", "diff", str(saved), "--all").returncode == 0
+        p = run(port, "params", "diff", str(saved), "--all")
+        assert p.returncode == 0 and p.stdout == f"{saved}: no differences on vehicle 1, 2\n"
+        p = run(port, "params", "list", "CTL_*", "--sysid", "1")  # within 80 columns, no box
+        assert p.returncode == 0 and "CTL_KP" in p.stdout and "│" not in p.stdout
+        assert max(map(len, p.stdout.splitlines())) <= 80
         f[2].params["CTL_KI"] = (0.9, 9)
         p = run(port, "params", "diff", str(saved), "--all", "--json")
         assert p.returncode == 1
