@@ -582,16 +582,42 @@ def vehicle_from_dict(data: dict[str, Any], path: Path) -> VehicleConfig:
     return cfg.model_copy(update={"source_file": path})
 
 
+def _kind(data: dict[str, Any]) -> str | None:
+    """'vehicle' or 'scenario' when a TOML mapping is clearly one of them, else None."""
+    if "vehicles" in data and "board" not in data:
+        return "scenario"
+    if "board" in data and "vehicles" not in data:
+        return "vehicle"
+    return None
+
+
+def _expect(data: dict[str, Any], path: Path, want: str) -> None:
+    """One problem, not one per field, when a file of the other kind is given."""
+    got = _kind(data)
+    if got is not None and got != want:
+        hint = {
+            "scenario": "a scenario lists [[vehicles]] with config = VEHICLE.toml "
+            "(hil_configs/scenarios/)",
+            "vehicle": "a vehicle file has [board], [camera], [pattern] … (hil_configs/vehicles/)",
+        }[want]
+        raise ConfigError(
+            [ConfigProblem(str(path), "", f"a {got} file, not a {want} file; {hint}")]
+        )
+
+
 def load_vehicle(path: str | Path) -> VehicleConfig:
     """Load and validate a vehicle TOML file."""
     path = Path(path)
-    return vehicle_from_dict(_read_toml(path), path)
+    data = _read_toml(path)
+    _expect(data, path, "vehicle")
+    return vehicle_from_dict(data, path)
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:
     """Load a scenario TOML file and every vehicle file it names; all problems at once."""
     path = Path(path)
     data = _read_toml(path)
+    _expect(data, path, "scenario")
     try:
         cfg = ScenarioConfig.model_validate(data, context={"base_dir": path.parent})
     except ValidationError as e:

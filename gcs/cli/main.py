@@ -12,6 +12,7 @@ import logging
 import sys
 
 import typer
+from rich.markup import escape
 
 from gcs import __version__
 from gcs.cli import helpstyle
@@ -95,7 +96,9 @@ def main() -> None:
         app()
     except GcsError as e:
         for line in str(e).splitlines() or [type(e).__name__]:
-            err_console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
+            err_console.print(
+                f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True
+            )
         sys.exit(e.exit_code)
     except KeyboardInterrupt:
         err_console.print("interrupted")
@@ -103,7 +106,7 @@ def main() -> None:
     except typer.Exit:
         raise
     except OSError as e:
-        err_console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
         sys.exit(EXIT_USAGE if isinstance(e, FileNotFoundError) else 1)
 
 

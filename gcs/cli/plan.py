@@ -115,6 +115,9 @@ def formation(
     scenario: Path = typer.Argument(..., help="Scenario TOML with [planner] name = 'formation'."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the trajectory plot (PNG)."),
+    missions: Path | None = typer.Option(
+        None, "--missions", help="Write the per-vehicle missions (JSON, docs/PLANNERS.md)."
+    ),
 ) -> None:
     """Leader–follower formation in a receding horizon (eqs. 10–12).
 
@@ -127,7 +130,7 @@ def formation(
     if plot is not None and not plot.parent.is_dir():
         fail(f"--plot {plot}: folder {plot.parent} does not exist", EXIT_USAGE)
     cfg = _load(scenario)
-    res = run_formation(cfg, str(plot) if plot else None)
+    res = run_formation(cfg, str(plot) if plot else None, str(missions) if missions else None)
     if json_out:
         print_json(res)
         return

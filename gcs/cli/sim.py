@@ -38,8 +38,11 @@ def sim(
         1.0, "--speed", help="Simulated seconds per wall second (0 = as fast as possible)."
     ),
     seed: int | None = typer.Option(None, "--seed", help="Random seed (default: scenario's or 0)."),
-    board: str = typer.Option(
-        "mavlink", "--board", help="Flight-board protocol the vehicles serve: mavlink|mikrokopter."
+    board: str | None = typer.Option(
+        None,
+        "--board",
+        help="Flight-board protocol the vehicles serve: mavlink|mikrokopter (default: the "
+        "scenario's vehicles' [board] protocol; mavlink with --vehicles).",
     ),
     host: str = typer.Option("127.0.0.1", "--host", help="Address to bind and send to."),
     bind_port: int = typer.Option(
@@ -124,6 +127,7 @@ def sim(
                 keys[v.sysid] = read_key(v.ground.signing_key)
     elif vehicles <= 0:
         raise UsageError("give a scenario file or --vehicles N (N >= 1)")
+    board = board or _scenario_board(scen)
     world, vcfgs = build_world(vehicles or None, scen, seed=seed)
     if signing_keys is not None:
         from gcs.links.signing import KeyStore
@@ -184,18 +188,28 @@ def sim(
         server.close()
 
 
-def _table(eps, cfg) -> None:
-    from rich.table import Table
+def _scenario_board(scen) -> str:
+    """The board protocol of the scenario's vehicles (mavlink without a scenario)."""
+    if scen is None:
+        return "mavlink"
+    kinds = sorted({str(v.board.protocol) for v in scen.resolved_vehicles})
+    if len(kinds) > 1:
+        raise UsageError(
+            f"{scen.source_file}: vehicles on different boards ({', '.join(kinds)}); "
+            "choose one with --board"
+        )
+    return kinds[0] if kinds else "mavlink"
 
-    from gcs.cli.common import console
+
+def _table(eps, cfg) -> None:
+    from gcs.cli.tables import Col, print_table
 
     speed = f"{cfg.speed:g}x" if cfg.speed else "as fast as possible"
-    t = Table(title=f"gcs sim — board {cfg.board}, speed {speed}", show_lines=False)
     faults = any(e.faults for e in eps)
-    for col in ("sysid", "name", "kind", "connect with", "note", *(("faults",) if faults else ())):
-        t.add_column(col)
-    for e in eps:
-        t.add_row(str(e.sysid), e.name, e.kind, e.url, e.note, *((e.faults,) if faults else ()))
-    console.print(t)
+    cols = [Col("sysid", "right"), "name", "kind", "connect with", "note",
+            *(("faults",) if faults else ())]  # fmt: skip
+    rows = [[str(e.sysid), e.name, e.kind, e.url, e.note, *((e.faults,) if faults else ())]
+            for e in eps]  # fmt: skip
+    print_table(cols, rows, title=f"gcs sim: board {cfg.board}, speed {speed}")
     err_console.print("running; Ctrl-C or SIGTERM stops" + (
         f" (or after {cfg.duration_s:g} s simulated)" if cfg.duration_s else ""))  # fmt: skip

@@ -48,7 +48,7 @@ def _rows(states: dict[int, Any]) -> list[list[Cell]]:
         age = st.age_s(now)
 
         def deg(x: float | None) -> str:
-            return "—" if x is None else f"{math.degrees(x):.0f}"
+            return "—" if x is None else str(round(math.degrees(x)))
 
         batt = "—"
         if st.battery_v is not None or st.battery_pct is not None:

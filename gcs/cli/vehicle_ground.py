@@ -4,8 +4,11 @@
 :mod:`gcs.paramdefs`: autopilot parameters on component 1, the onboard computer's on 191),
 downloads the current values, shows the difference, asks (unless ``--yes``), writes what
 differs, reads every value back, persists with MAV_CMD_PREFLIGHT_STORAGE, and reports each
-parameter as applied or not.  It exits 0 only if every value is on the vehicle and persisted;
-a parameter the vehicle does not have is a failure unless ``--skip-missing`` is given.
+parameter as applied or not.  It writes nothing unless every component answers and has every
+parameter of the file: a component that does not answer (the onboard computer, 191, when
+``gcs onboard run`` is not running) or a parameter the vehicle lacks is one error line with
+the fix, exit 1; ``--skip-missing`` writes the rest and skips those.  It exits 0 only if every
+value written is on the vehicle and persisted.
 """
 
 from __future__ import annotations
@@ -79,6 +82,48 @@ def _show(v: Any) -> str:
     return str(v) if isinstance(v, int) else f"{v:.6g}"
 
 
+_COMPONENTS = {1: "the autopilot", 191: "the onboard computer (gcs onboard run)"}
+
+
+def _refuse_incomplete(
+    file: Path,
+    target: int,
+    rows: dict[str, dict[str, Any]],
+    comp_err: dict[int, str],
+    skip_missing: bool,
+    json_out: bool,
+) -> None:
+    """Exit 1 before anything is written if a component does not answer or lacks parameters
+    of the file (unless ``--skip-missing``): one line per component, with the fix."""
+    if skip_missing:
+        return
+    lines = []
+    for c, why in sorted(comp_err.items()):
+        n = sum(r["component"] == c for r in rows.values())
+        lines.append(
+            f"vehicle {target} component {c}: {why}: {_COMPONENTS.get(c, 'it')} is not "
+            f"running or not reachable; start it, or give --skip-missing to write the rest "
+            f"and skip its {n} parameters"
+        )
+    missing: dict[int, list[str]] = {}
+    for r in rows.values():
+        if r["state"] == "missing":
+            missing.setdefault(r["component"], []).append(r["name"])
+    for c, names in sorted(missing.items()):
+        lines.append(
+            f"vehicle {target} component {c} has no {', '.join(names)} (a different firmware?); "
+            "--skip-missing writes the rest"
+        )
+    if not lines:
+        return
+    if json_out:
+        print_json({"sysid": target, "ok": False, "written": 0, "errors": lines})
+    for ln in lines:
+        err_console.print(f"[bold red]error:[/] {ln}", highlight=False)
+    err_console.print(f"nothing written to vehicle {target} ({file} not applied)", highlight=False)
+    raise typer.Exit(EXIT_FAILURE)
+
+
 def configure(
     vehicle_file: Path = typer.Argument(..., help="Vehicle TOML (hil_configs/vehicles/…)."),
     sysid: int | None = typer.Option(None, "--sysid", "-s", help="Override the file's sysid."),
@@ -95,7 +140,7 @@ def configure(
     json_out: bool = gc.JsonOpt,
 ) -> None:
     """Write a vehicle file's configuration as parameters: diff, write, verify, persist."""
-    from rich.table import Table
+    from rich.text import Text
 
     from gcs.config import load_vehicle
     from gcs.errors import LinkError
@@ -132,21 +177,22 @@ def configure(
             else:
                 row["state"] = "change"
             rows[name] = row
+        _refuse_incomplete(vehicle_file, target, rows, comp_err, skip_missing, json_out)
         changes = [r for r in rows.values() if r["state"] == "change"]
-        t = Table(title=f"{vehicle_file} → vehicle {target}")
-        for col in ("parameter", "comp", "vehicle has", "file wants", "unit", ""):
-            t.add_column(col)
-        for r in rows.values():
-            mark = {
-                "change": "[yellow]change[/]",
-                "same": "same",
-                "missing": "[red]not on vehicle[/]",
-                "unreachable": "[red]unreachable[/]",
-            }[r["state"]]
-            t.add_row(
-                r["name"], str(r["component"]), _show(r["old"]), _show(r["new"]), r["unit"], mark
-            )
-        (err_console if json_out else console).print(t)
+        marks = {
+            "change": Text("change", style="yellow"),
+            "same": "same",
+            "missing": Text("not on vehicle", style="red"),
+            "unreachable": Text("skipped", style="red"),
+        }
+        print_table(
+            ["parameter", Col("comp", "right"), Col("vehicle has", "right"),
+             Col("file wants", "right"), "unit", ""],
+            [[r["name"], str(r["component"]), _show(r["old"]), _show(r["new"]), r["unit"],
+              marks[r["state"]]] for r in rows.values()],
+            title=f"{vehicle_file} → vehicle {target}",
+            console=err_console if json_out else console,
+        )  # fmt: skip
         if changes and not yes:
             if not sys.stdin.isatty():
                 raise UsageError(
@@ -200,8 +246,8 @@ def configure(
         for r in rows.values():
             if r["state"] == "applied" and r["component"] in persist_err:
                 r["state"], r["why"] = "not persisted", persist_err[r["component"]]
-    bad_states = {"failed", "unreachable", "not persisted"} | (
-        set() if skip_missing else {"missing"}
+    bad_states = {"failed", "not persisted"} | (
+        set() if skip_missing else {"missing", "unreachable"}
     )
     bad = [r for r in rows.values() if r["state"] in bad_states]
     applied = [r for r in rows.values() if r["state"] == "applied"]
@@ -226,7 +272,8 @@ def configure(
             f"{sum(r['state'] == 'verified' for r in rows.values())} already right, "
             f"{len(bad)} NOT applied"
             + (
-                f", {sum(r['state'] == 'missing' for r in rows.values())} skipped (not on vehicle)"
+                f", {sum(r['state'] in ('missing', 'unreachable') for r in rows.values())} "
+                "skipped (not on the vehicle, or its component not answering)"
                 if skip_missing
                 else ""
             ),

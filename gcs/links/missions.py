@@ -328,30 +328,44 @@ def _frame_of(where: str, v: Any) -> int:
     raise DataError(f"{where}: expected a frame name or MAV_FRAME number, got {v!r}")
 
 
+def _at(where: str, field: str) -> str:
+    """Where a field is: ``FILE: field`` at the top level (``where`` = ``FILE:``), else
+    ``where.field``."""
+    return f"{where} {field}" if where.endswith(":") else f"{where}.{field}"
+
+
 def _mission_from(where: str, obj: Any, frame: int) -> Mission:
+    here = where.removesuffix(":")
     if isinstance(obj, list):
-        return Mission([_waypoint_item(f"{where}[{i}]", w, frame) for i, w in enumerate(obj)])
+        sep = " " if where.endswith(":") else ""
+        return Mission([_waypoint_item(f"{where}{sep}[{i}]", w, frame) for i, w in enumerate(obj)])
     if not isinstance(obj, Mapping):
-        raise DataError(f"{where}: expected an object or a list of waypoints")
-    frame = _frame_of(f"{where}.frame", obj.get("frame")) if "frame" in obj else frame
+        raise DataError(f"{here}: expected an object or a list of waypoints")
+    frame = _frame_of(_at(where, "frame"), obj.get("frame")) if "frame" in obj else frame
     sysid = obj.get("sysid")
     if sysid is not None and (isinstance(sysid, bool) or not isinstance(sysid, int)):
-        raise DataError(f"{where}.sysid: expected an integer, got {sysid!r}")
+        raise DataError(f"{_at(where, 'sysid')}: expected an integer, got {sysid!r}")
     if sysid is not None and not 1 <= sysid <= 255:
-        raise DataError(f"{where}.sysid: must be in 1..255, got {sysid}")
+        raise DataError(f"{_at(where, 'sysid')}: must be in 1..255, got {sysid}")
     if "items" in obj:  # raw mission items
         raw = obj["items"]
         if not isinstance(raw, list):
-            raise DataError(f"{where}.items: expected a list")
-        items = [_raw_item(f"{where}.items[{i}]", r) for i, r in enumerate(raw)]
+            raise DataError(f"{_at(where, 'items')}: expected a list")
+        items = [_raw_item(_at(where, f"items[{i}]"), r) for i, r in enumerate(raw)]
     else:
         key = next((k for k in ("waypoints", "path", "path_m") if k in obj), None)
         if key is None:
-            raise DataError(f"{where}: no 'waypoints' (or 'items') list")
+            hint = (
+                " (a planner's --json result is not a mission file: write the missions with "
+                "gcs plan coverage|formation … --missions FILE)"
+                if "planner" in obj and "vehicles" not in obj
+                else ""
+            )
+            raise DataError(f"{here}: no 'waypoints' (or 'items') list{hint}")
         wps = obj[key]
         if not isinstance(wps, list):
-            raise DataError(f"{where}.{key}: expected a list")
-        items = [_waypoint_item(f"{where}.{key}[{i}]", w, frame) for i, w in enumerate(wps)]
+            raise DataError(f"{_at(where, key)}: expected a list")
+        items = [_waypoint_item(_at(where, f"{key}[{i}]"), w, frame) for i, w in enumerate(wps)]
     return Mission(items=items, sysid=sysid, name=str(obj.get("name", "")))
 
 

@@ -318,7 +318,55 @@ def formation_inputs(cfg: Any) -> tuple[Any, ...]:
     return prm, planner, obstacles, limits_of(prm.localization), sensors
 
 
-def run_formation(cfg: Any, plot: str | None = None) -> dict[str, Any]:
+def formation_missions(
+    times_s: np.ndarray,
+    members_m: np.ndarray,
+    members_yaw_rad: np.ndarray,
+    names: list[str],
+    sysids: list[int],
+    scenario: str = "",
+    sample_dt_s: float = 1.0,
+) -> dict[str, Any]:
+    """Each member's planned path as the mission a ground station uploads (the format of
+    :func:`gcs.planners.coverage.missions_json`, docs/PLANNERS.md): a waypoint every
+    ``sample_dt_s`` of plan time and the last one, positions world NED [m], heading [deg].
+
+    ``members_m``: (members, steps, 3); ``members_yaw_rad``: (members, steps)."""
+    t = np.asarray(times_s, float)
+    if len(t) == 0:
+        keep = np.zeros(0, int)
+    else:
+        marks = np.arange(t[0], t[-1], sample_dt_s)
+        keep = np.unique(np.r_[np.searchsorted(t, marks), len(t) - 1])
+    vehicles = []
+    for i in range(len(members_m)):
+        wps = [
+            {
+                "seq": k,
+                "t_s": round(float(t[j]), 3),
+                "position_m": [round(float(x), 3) for x in members_m[i][j]],
+                "yaw_deg": round(math.degrees(float(members_yaw_rad[i][j])), 2),
+                "hold_s": 0.0,
+                "acceptance_radius_m": 0.2,
+            }
+            for k, j in enumerate(keep)
+        ]
+        vehicles.append({
+            "name": names[i] if i < len(names) else f"mav{i + 1}",
+            "sysid": int(sysids[i]) if i < len(sysids) else i + 1,
+            "waypoints": wps,
+        })  # fmt: skip
+    return {
+        "format": "gcs-mission/1",
+        "planner": "formation",
+        "scenario": scenario,
+        "frame": "local_ned",
+        "synchronized": True,
+        "vehicles": vehicles,
+    }
+
+
+def run_formation(cfg: Any, plot: str | None = None, missions: str | None = None) -> dict[str, Any]:
     from gcs.planners import formation as fm
 
     prm, planner, obstacles, limits, sensors = formation_inputs(cfg)
@@ -332,6 +380,17 @@ def run_formation(cfg: Any, plot: str | None = None) -> dict[str, Any]:
         files["plot"] = fm.plot_formation(
             run, planner, prm.targets_m, prm.target_radius_m, plot, f"{cfg.name}"
         )
+    mission = formation_missions(
+        run.times_s, np.transpose(run.members, (1, 0, 2)), np.transpose(run.members_yaw),
+        [v.name for v in cfg.resolved_vehicles], [v.sysid for v in cfg.resolved_vehicles],
+        cfg.name,
+    )  # fmt: skip
+    if missions:
+        import json
+
+        Path(missions).parent.mkdir(parents=True, exist_ok=True)
+        Path(missions).write_text(json.dumps(mission, indent=1))
+        files["missions"] = missions
     return {
         "planner": "formation",
         "scenario": cfg.name,
@@ -364,6 +423,7 @@ def run_formation(cfg: Any, plot: str | None = None) -> dict[str, Any]:
             "members_yaw_rad": np.transpose(run.members_yaw),
             "sigma": run.sigma,
         },
+        "missions": mission,
         "files": files,
         "note": "offline receding-horizon planning; members replayed through model (8)",
     }

@@ -387,9 +387,18 @@ def test_configure_partial_write_is_failure(tmp_path):
         assert p.returncode == 1
         assert "not applied: CTL_KD = 0.35: vehicle kept 0.1" in p.stderr.replace("\n", " ")
         assert "configuration of vehicle 1 incomplete: 1 of" in errors(p)[0]
-    with FakeFleet([FakeVehicle(1, ("127.0.0.1", port), hb_period_s=0.2)]):  # no onboard
+    ap = {p.name: (0.0, 9) for p in PARAMS if p.component == 1}
+    with FakeFleet([FakeVehicle(1, ("127.0.0.1", port), params=ap, hb_period_s=0.2)]) as f:
+        # no onboard process: one line with the fix, and nothing written to the autopilot
         p = run(port, "vehicle", "configure", str(toml), "--yes", "--no-persist", wait=1.0)
-        assert p.returncode == 1
-        assert "component 191: no PARAM_VALUE" in p.stderr
+        assert p.returncode == 1 and p.stdout == ""
+        [e] = errors(p)
+        assert "component 191: no PARAM_VALUE" in e and "not running" in e
+        assert "--skip-missing" in e and "not applied:" not in p.stderr
+        assert f[1].params["MIS_TAKEOFF_ALT"][0] == 0.0
+        p = run(port, "vehicle", "configure", str(toml), "--yes", "--skip-missing", wait=1.0)
+        assert p.returncode == 0, p.stderr
+        assert f[1].params["MIS_TAKEOFF_ALT"][0] == pytest.approx(1.5)
+        assert "skipped" in p.stdout
     p = run(port, "vehicle", "configure", str(tmp_path / "none.toml"), "--yes", wait=0.3)
     assert p.returncode == 2 and "file not found" in p.stderr
