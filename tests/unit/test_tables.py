@@ -80,11 +80,10 @@ def test_brackets_are_text_not_markup():
     assert lines[1] == "[Errno 111] refused [ms]"
 
 
-@given(
-    st.lists(st.text(st.characters(min_codepoint=33, max_codepoint=126), min_size=1,
-                     max_size=40), min_size=2, max_size=12),  # fmt: skip
-    st.integers(20, 200),
-)
+_CELL = st.text(st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=40)
+
+
+@given(st.lists(_CELL, min_size=2, max_size=12), st.integers(20, 200))
 def test_any_table_fits_and_keeps_its_cells(cells, width):
     cols = [f"c{i}" for i in range(len(cells))]
     lines = [t.plain for t in render(cols, [cells], width=width)]
