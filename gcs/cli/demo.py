@@ -33,6 +33,13 @@ log's time axis for the report), ``formation.json`` (followers' true errors) and
 position and the equilibrium (the true pose of the followed pattern minus the offset, turned by
 the follower's true heading), over the flight after ``SETTLE_S`` (take-off and acquisition).
 
+With ``--signing`` every MAVLink link is signed (MAVLink 2 signing): a new key per vehicle is
+written to ``<run>/keys/<sysid>.key`` (0600) and named as each vehicle's ``ground.signing_key``;
+the simulator signs each autopilot with it, each onboard process signs its ground and
+autopilot links with it, and the ground station signs with and requires it.  The summary's
+``signing`` entry counts, per vehicle, the frames the ground dropped as unsigned or badly
+signed (0 in a clean run).
+
 Exit codes: 0 when every process ran, every vehicle landed and the report was written; 1 when
 a process failed or a vehicle did not land; 130 on Ctrl-C (every process stopped).
 """
@@ -74,8 +81,11 @@ def leader_path(duration_s: float) -> str:
     return f"path:0,0,{h};{length:g},0,{h}@{LEADER_SPEED_M_S:g}"
 
 
-def demo_vehicles(duration_s: float) -> list[tuple[Any, tuple[float, float, float], str, str]]:
-    """(config, initial position world NED [m], target spec, role) of the three vehicles."""
+def demo_vehicles(
+    duration_s: float, keys_dir: Path | None = None
+) -> list[tuple[Any, tuple[float, float, float], str, str]]:
+    """(config, initial position world NED [m], target spec, role) of the three vehicles;
+    with ``keys_dir`` each signs with ``<keys_dir>/<sysid>.key``."""
     from gcs.config import load_vehicle
 
     root = Path(__file__).resolve().parents[2]
@@ -100,17 +110,22 @@ def demo_vehicles(duration_s: float) -> list[tuple[Any, tuple[float, float, floa
                 "onboard": base.onboard.model_copy(
                     update={"target": tgt, "takeoff_height_m": HEIGHT_M}
                 ),
+                "ground": base.ground.model_copy(
+                    update={"signing_key": keys_dir / f"{k + 1}.key" if keys_dir else None}
+                ),
             }
         )
         out.append((cfg, (SPACING_M * (2 - k), 0.0, 0.0), tgt, role))
     return out
 
 
-def demo_spec(duration_s: float, ground_port: int, run_dir: Path) -> Any:
+def demo_spec(
+    duration_s: float, ground_port: int, run_dir: Path, keys_dir: Path | None = None
+) -> Any:
     """The launcher's spec of the demo (module docstring)."""
     from gcs.experiments.launch import LaunchSpec, VehicleLaunch
 
-    vs = demo_vehicles(duration_s)
+    vs = demo_vehicles(duration_s, keys_dir)
     front = vs[0][1][0] + float(leader_path(duration_s).split(";")[1].split(",")[0])
     static = [{"id": 0, "position_m": (front + 4.0, 0.0, -HEIGHT_M), "yaw_deg": 180.0}]
     return LaunchSpec(
@@ -342,6 +357,12 @@ def demo(
         5.0, "--every", min=0.5, help="Without the live view: seconds between progress lines."
     ),
     json_out: bool = typer.Option(False, "--json", help="Print the run summary as JSON."),
+    signing: bool = typer.Option(
+        False,
+        "--signing",
+        help="MAVLink 2 signing on every link: a new key per vehicle in RUN/keys (0600) that "
+        "the simulator, the onboard processes and the ground station sign with and require.",
+    ),
 ) -> None:
     """Simulate 3 vehicles in line: take off, the leader flies, the followers keep spacing."""
     from gcs.experiments.launch import Launch, free_port_block, run_dir_for
@@ -353,16 +374,26 @@ def demo(
         fail(f"{run_dir}: not empty (a run folder holds one run); choose a new --out", 2)
     run_dir.mkdir(parents=True, exist_ok=True)
     port = free_port_block(1)
-    spec = demo_spec(duration, port, run_dir)
-    vehicles = demo_vehicles(duration)
+    keys: dict[int, bytes] = {}
+    keys_dir = run_dir / "keys" if signing else None
+    if keys_dir is not None:
+        from gcs.links.signing import KeyStore
+
+        store = KeyStore(keys_dir)
+        for k in range(len(NAMES)):
+            store.generate(k + 1)
+        keys = store.all()
+    spec = demo_spec(duration, port, run_dir, keys_dir)
+    vehicles = demo_vehicles(duration, keys_dir)
     sysids = [c.sysid for c, *_ in vehicles]
     problems: list[str] = []
     formation: list[dict] = []
     offsets: dict[int, float] = {}
     interrupted = False
+    rejected: dict[int, int] = {}
     t_land_sim = t_ready_sim = None
     try:
-        with GroundStation([f"udpin:127.0.0.1:{port}"], keys={}) as gs:
+        with GroundStation([f"udpin:127.0.0.1:{port}"], keys=keys) as gs:
             err_console.print(f"demo: starting gcs sim + 3 onboard processes in {run_dir}")
             starting = progress("demo: starting", enabled=not json_out)
             with starting as step, Launch(spec, run_dir=run_dir) as run, \
@@ -422,6 +453,7 @@ def demo(
                         (err_console if json_out else console).print(line, highlight=False,
                                                                      soft_wrap=True)  # fmt: skip
                 offsets = mon.clock_offsets()
+                rejected = gs.rejected()
     except KeyboardInterrupt:
         interrupted = True
     summaries = {}
@@ -454,6 +486,8 @@ def demo(
             n: offsets[s] for n, s in by_name.items() if s in offsets},
         "onboard": [{k: s.get(k) for k in ("vehicle", "final_mode", "frames", "duration_s")}
                     for s in summaries.values()],
+        "signing": {"keys": str(keys_dir) if keys_dir else None,
+                    "rejected": {n: rejected.get(s, 0) for n, s in by_name.items()}},
         "problems": problems,
     }  # fmt: skip
     if json_out:

@@ -1,12 +1,14 @@
-"""`gcs demo --headless` end to end: `gcs sim` + 3 `gcs onboard run` + the ground station as
+"""`gcs demo --headless --signing` end to end: `gcs sim` + 3 `gcs onboard run` + the ground station as
 separate processes over the real protocols; the followers hold their spacing on their cameras
 (true error from the simulator's truth log), everything lands, every process is reaped, the
-report is written with the camera distances on the truth time axis."""
+report is written with the camera distances on the truth time axis; every MAVLink link is
+signed."""
 
 from __future__ import annotations
 
 import json
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +25,7 @@ def test_demo_headless(tmp_path):
     out = tmp_path / "run"
     p = subprocess.run(
         [sys.executable, "-m", "gcs.cli.main", "demo", "--headless", "--duration", "14",
-         "--every", "2", "--out", str(out), "--json"],
+         "--every", "2", "--out", str(out), "--json", "--signing"],
         capture_output=True, text=True, timeout=170, cwd=ROOT,
         env={**os.environ, "GCS_KEYS_DIR": str(tmp_path / "keys"), "COLUMNS": "200"},
     )  # fmt: skip
@@ -52,6 +54,26 @@ def test_demo_headless(tmp_path):
         assert rows[f]["detection_rate"] > 0.6  # the pattern ahead seen (landing included)
         assert rows[f]["dist_err_rms_m"] < 0.1  # camera distance vs truth (Fig. 19/21)
     assert {o["final_mode"] for o in doc["onboard"]} == {"landed"}
+    # signed end to end: every link signed with the vehicle's key, nothing dropped at the ground
+    assert doc["signing"]["rejected"] == {"leader": 0, "follower1": 0, "follower2": 0}
+    keys = out / "keys"
+    assert sorted(p.name for p in keys.iterdir()) == ["1.key", "2.key", "3.key"]
+    assert stat.S_IMODE((keys / "1.key").stat().st_mode) == 0o600
+    from pymavlink import mavutil
+
+    from gcs.links.signing import Signer, is_signed
+
+    for sysid, name in enumerate(("leader", "follower1", "follower2"), start=1):
+        [tlog] = (out / name).glob("*.tlog")
+        signer = Signer((keys / f"{sysid}.key").read_bytes(), clock=lambda: 0.0)
+        log = mavutil.mavlink_connection(str(tlog))
+        n = 0
+        while (m := log.recv_match()) is not None and n < 200:
+            assert is_signed(m), m
+            if m.get_srcComponent() == 191:  # sent by the onboard: its key, growing stamps
+                assert signer.verify(m)
+            n += 1
+        assert n == 200
     # every process of the run is gone
     man = json.loads((out / "run.json").read_text())
     pids = [man["sim"]["process"]["pid"]] + [v["process"]["pid"] for v in man["vehicles"]]
