@@ -10,6 +10,8 @@ import typer
 
 from gcs.cli import bench_ground, bench_onboard, bench_planners, bench_sim
 from gcs.cli.common import console, print_json
+from gcs.cli.progress import progress
+from gcs.cli.tables import print_rich_table
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -26,7 +28,8 @@ def vision(
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     from gcs.bench.vision import NOTES, run_vision
 
-    results = run_vision(quick=quick, seed=seed)
+    with progress("bench vision", enabled=not json_out):
+        results = run_vision(quick=quick, seed=seed)
     if json_out:
         for r in results:
             print_json(r)
@@ -70,7 +73,7 @@ def vision(
             f(r["pos_err_max_pct"], ".2f"),
             f(None if r["pos_err_median_m"] is None else 1e3 * r["pos_err_median_m"], ".1f"),
         )
-    console.print(tab)
+    print_rich_table(tab)
     for note in NOTES:
         console.print(note)
 
@@ -83,7 +86,8 @@ def render_bench(
     """Renderer (gcs.sim_vehicle.render) time per frame on one core, typical scenes."""
     from gcs.bench.render import render_times
 
-    results = render_times(frames)
+    with progress("bench render", enabled=not json_out):
+        results = render_times(frames)
     if json_out:
         for r in results:
             print_json(r)

@@ -23,6 +23,7 @@ import time
 import typer
 
 from gcs.cli.common import EXIT_FAILURE, console, print_json
+from gcs.cli.progress import progress
 from gcs.experiments.launch import free_port
 
 
@@ -135,7 +136,14 @@ def bench_ground(
     param_vehicles: int = typer.Option(10, "--param-vehicles", help="Vehicles for params."),
 ) -> None:
     """Measure the ground-station targets against the simulator."""
-    rows = [_status_case(vehicles), _params_case(param_vehicles, 100), _command_case(vehicles)]
+    with progress("bench ground", total=3, enabled=not json_out) as step:
+        rows = []
+        for name, case in (("status", lambda: _status_case(vehicles)),
+                           ("params", lambda: _params_case(param_vehicles, 100)),
+                           ("commands", lambda: _command_case(vehicles))):  # fmt: skip
+            step.say(name)
+            rows.append(case())
+            step.advance()
     if json_out:
         for r in rows:
             print_json(r)

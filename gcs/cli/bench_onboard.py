@@ -24,6 +24,7 @@ import time
 import typer
 
 from gcs.cli.common import console, print_json
+from gcs.cli.progress import progress
 
 
 def register(app: typer.Typer) -> None:
@@ -186,10 +187,11 @@ def bench_onboard(
         import os
 
         load0 = os.getloadavg()[0]
-        r = bench_processes(
-            processes, duration_s=duration, speed=speed, board=board, layout=layout,
-            runs_root=Path("runs"),
-        )  # fmt: skip
+        with progress(f"bench onboard: {processes} processes", enabled=not json_out):
+            r = bench_processes(
+                processes, duration_s=duration, speed=speed, board=board, layout=layout,
+                runs_root=Path("runs"),
+            )  # fmt: skip
         r["load_average_1min_before"] = load0
         r["cpu_ms_per_frame"] = cpu_summary(r)
         if json_out:
@@ -222,7 +224,8 @@ def bench_onboard(
             )
         return
     t0 = time.perf_counter()
-    r = run_bench(frames, noise_std=noise)
+    with progress("bench onboard", enabled=not json_out):
+        r = run_bench(frames, noise_std=noise)
     r["wall_s"] = time.perf_counter() - t0
     if json_out:
         print_json(r)

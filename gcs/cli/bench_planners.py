@@ -14,7 +14,9 @@ from typing import Any
 
 import typer
 
-from gcs.cli.common import console, print_json
+from gcs.cli.common import print_json
+from gcs.cli.progress import progress
+from gcs.cli.tables import print_rich_table
 
 SCEN = Path(__file__).resolve().parents[2] / "hil_configs" / "scenarios"
 SHAPES = ("triangle", "line", "passage")
@@ -112,10 +114,15 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Coverage, FSS and formation planners against their targets (docs/BENCHMARKS.md)."""
+        import contextlib
+
         from gcs.config import load_scenario
         from gcs.planners import runner
 
         out: dict[str, Any] = {}
+        running = contextlib.ExitStack()  # the spinner, until the figures are in
+        step = running.enter_context(progress("bench planners", enabled=not json_out))
+        step.say("coverage")
         cov = runner.run_coverage(load_scenario(scenarios / "coverage_paper.toml"))
         out["coverage"] = {
             k: cov[k]
@@ -142,9 +149,11 @@ def register(app: typer.Typer) -> None:
             )
         }
         n_seeds = (8 if quick else 20) if fss_seeds < 0 else fss_seeds
+        step.say("fss seeds")
         if n_seeds > 0:
             out["fss_seeds"] = _fss_seeds(scenarios / "fss_paper.toml", n_seeds)
         for shape in SHAPES:
+            step.say(f"formation {shape}")
             r = runner.run_formation(load_scenario(scenarios / f"formation_{shape}.toml"))
             out[f"formation_{shape}"] = {
                 k: r[k]
@@ -163,7 +172,9 @@ def register(app: typer.Typer) -> None:
                     "reached_target",
                 )
             }
+        step.say("fss functions")
         out["fss_functions"] = _fss_functions(200 if quick else 2000, 3 if quick else 5)
+        running.close()
         tg = {
             "coverage_plan_le_10s": out["coverage"]["plan_s"] <= 10.0,
             "coverage_zero_violations": out["coverage"]["constraint_violations"] == 0
@@ -198,7 +209,7 @@ def register(app: typer.Typer) -> None:
             t = Table(title=key, show_header=False)
             for k, v in out[key].items():
                 t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-            console.print(t)
+            print_rich_table(t)
         t = Table(title="standard FSS (30 fish)")
         for c in ("function", "dim", "iterations", "mean_best", "std_best"):
             t.add_column(c)
@@ -210,10 +221,10 @@ def register(app: typer.Typer) -> None:
                 f"{r['mean_best']:.4g}",
                 f"{r['std_best']:.3g}",
             )
-        console.print(t)
+        print_rich_table(t)
         t = Table(title="targets")
         t.add_column("target")
         t.add_column("met")
         for k, v in tg.items():
             t.add_row(k, "yes" if v else "[red]no[/]")
-        console.print(t)
+        print_rich_table(t)

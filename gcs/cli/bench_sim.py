@@ -17,6 +17,7 @@ import time
 import typer
 
 from gcs.cli.common import console, print_json
+from gcs.cli.progress import progress
 from gcs.experiments.launch import free_port_block
 
 
@@ -203,13 +204,17 @@ def bench_sim(
     cases = {c.strip() for c in only.split(",") if c.strip()}
     T = 3.0 if quick else 10.0
     results = []
-    if "physics" in cases:
-        results.append(_physics(100, T * 2, sensors=False))
-        results.append(_physics(100, T * 2, sensors=True))
-    if "telemetry" in cases:
-        results.append(_telemetry(50, T))
-    if "cameras" in cases:
-        results.append(_cameras(10, T, render_workers, supersample))
+    with progress("bench sim", enabled=not json_out) as step:
+        if "physics" in cases:
+            step.say("physics")
+            results.append(_physics(100, T * 2, sensors=False))
+            results.append(_physics(100, T * 2, sensors=True))
+        if "telemetry" in cases:
+            step.say("telemetry")
+            results.append(_telemetry(50, T))
+        if "cameras" in cases:
+            step.say("cameras")
+            results.append(_cameras(10, T, render_workers, supersample))
     if json_out:
         for r in results:
             print_json(r)

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from gcs.cli.common import console, err_console, print_json
+from gcs.cli.tables import print_rich_table
 from gcs.errors import UsageError
 
 app = typer.Typer(no_args_is_help=True, help="Camera calibration.")
@@ -60,7 +61,7 @@ def calibrate(
     t.add_column("RMS [px]", justify="right")
     for f, e in res.per_view_rms_px.items():
         t.add_row(f, f"{e:.3f}")
-    console.print(t)
+    print_rich_table(t)
     console.print(
         f"reprojection error: [bold]{res.rms_px:.3f} px[/] RMS   "
         f"fx={cam.fx:.2f} fy={cam.fy:.2f} cx={cam.K[0, 2]:.2f} cy={cam.K[1, 2]:.2f}   "

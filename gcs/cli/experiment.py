@@ -8,6 +8,8 @@ import typer
 
 from gcs.cli import experiment_hover
 from gcs.cli.common import console, err_console, print_json
+from gcs.cli.progress import progress
+from gcs.cli.tables import print_rich_table
 from gcs.errors import UsageError
 
 app = typer.Typer(no_args_is_help=True, help="Reproduce the paper's experiments.")
@@ -54,11 +56,15 @@ def table1(
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
 
-    def progress(msg: str) -> None:
-        if not json_out:
-            err_console.print(f"  {msg}", highlight=False)
+    with progress("Table 1", total=len(res_list) * len(dist), enabled=not json_out) as step:
 
-    rows = table1_rows(frames, seed, res_list, dist, cameras, progress=progress)
+        def report(msg: str) -> None:
+            step.say(msg)
+            step.advance()
+            if not json_out and not err_console.is_terminal:
+                err_console.print(f"  {msg}", highlight=False)
+
+        rows = table1_rows(frames, seed, res_list, dist, cameras, progress=report)
     keys = ("resolution", "distance_m", "L_e_cm", "L_delta_pct", "paper_L_e_cm",
             "paper_L_delta_pct", "detection_rate")  # fmt: skip
     if out is not None:
@@ -90,7 +96,7 @@ def table1(
                 style=style,
             )
         t.add_section()
-    console.print(t)
+    print_rich_table(t)
     console.print("dim rows: beyond the sensor model's range (not used in the correction)")
     for res in res_order:
         c = next(r["correction"] for r in rows if r["resolution"] == res)
@@ -113,11 +119,14 @@ def sensor_model(
     from gcs.experiments.table1 import PAPER_RANGES_480, caspa_camera, fit_sensor_model
     from gcs.vision.sensor_model import SensorConstants, SensorModel
 
-    def progress(msg: str) -> None:
-        if not json_out:
-            err_console.print(f"  {msg}", highlight=False)
+    with progress("sensor model", enabled=not json_out) as step:
 
-    consts, data = fit_sensor_model(frames, seed, cameras, progress=progress)
+        def report(msg: str) -> None:
+            step.say(msg)
+            if not json_out and not err_console.is_terminal:
+                err_console.print(f"  {msg}", highlight=False)
+
+        consts, data = fit_sensor_model(frames, seed, cameras, progress=report)
     cam480 = caspa_camera("480x360", cameras)
     ranges = {
         str(d): {
@@ -151,7 +160,7 @@ def sensor_model(
             f"{100 * d['rel_bias']:.3f}",
             f"{d['centre_rms_px']:.3f}",
         )
-    console.print(t)
+    print_rich_table(t)
     console.print(f"fitted:    {consts}")
     console.print(f"committed: {SensorConstants()}")
     t2 = Table(title="480x360 maximum range [m] per pattern diameter")
@@ -159,7 +168,7 @@ def sensor_model(
         t2.add_column(c, justify="right")
     for d, r in ranges.items():
         t2.add_row(d, f"{r['paper_m']:.1f}", f"{r['fitted_m']:.2f}", f"{r['committed_m']:.2f}")
-    console.print(t2)
+    print_rich_table(t2)
 
 
 experiment_hover.register(app)  # `gcs experiment hover`

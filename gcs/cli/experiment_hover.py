@@ -17,6 +17,8 @@ from pathlib import Path
 import typer
 
 from gcs.cli.common import console, err_console, print_json
+from gcs.cli.progress import progress
+from gcs.cli.tables import print_rich_table
 from gcs.errors import UsageError
 
 CASES = ("1-mav", "pair", "3-in-line", "leader-path")
@@ -85,24 +87,28 @@ def hover(
 
     signal.signal(signal.SIGTERM, _term)  # the launcher's cleanup runs on SIGTERM as on Ctrl-C
     rows: list[dict] = []
-    for c in case:
-        err_console.print(f"case {c} …")
-        wind_cfg = None
-        if w is not None or gust > 0:
-            wind_cfg = {"mean_m_s": w or (0.0, 0.0, 0.0), "gust_std_m_s": gust}
-        if inprocess:
-            r, traces = run_case(
-                c, duration_s=duration, window_s=window, seed=seed, wind=wind_cfg,
-                log_dir=out / c,
-            )  # fmt: skip
-        else:
-            r, traces, _ = run_case_processes(
-                c, board=board, duration_s=duration, window_s=window, speed=speed, seed=seed,
-                wind=wind_cfg, run_dir=out / c,
-            )  # fmt: skip
-        rows.extend(r)
-        plot_case(c, traces, out, window)
-        write_traces_csv(out / f"{c}_traces.csv", traces)
+    with progress("experiment hover", total=len(case), enabled=not json_out) as step:
+        for c in case:
+            step.say(f"case {c}")
+            if not err_console.is_terminal:
+                err_console.print(f"case {c} …")
+            wind_cfg = None
+            if w is not None or gust > 0:
+                wind_cfg = {"mean_m_s": w or (0.0, 0.0, 0.0), "gust_std_m_s": gust}
+            if inprocess:
+                r, traces = run_case(
+                    c, duration_s=duration, window_s=window, seed=seed, wind=wind_cfg,
+                    log_dir=out / c,
+                )  # fmt: skip
+            else:
+                r, traces, _ = run_case_processes(
+                    c, board=board, duration_s=duration, window_s=window, speed=speed,
+                    seed=seed, wind=wind_cfg, run_dir=out / c,
+                )  # fmt: skip
+            rows.extend(r)
+            plot_case(c, traces, out, window)
+            write_traces_csv(out / f"{c}_traces.csv", traces)
+            step.advance()
     import csv
 
     with (out / "table2.csv").open("w", newline="") as f:
@@ -126,7 +132,7 @@ def hover(
             r["case"], str(r["mav"]), r["role"], cm(r["mean_error_m"]), cm(r["std_m"]),
             cm(r["paper_mean_error_m"]), cm(r["paper_std_m"]), str(r["samples"]),
         )  # fmt: skip
-    console.print(tab)
+    print_rich_table(tab)
     console.print(f"mode: {mode}; CSV, PNG and run logs in {out}")
 
 

@@ -18,6 +18,7 @@ import typer
 from gcs.cli import ground_common as gc
 from gcs.cli import mission_run
 from gcs.cli.common import EXIT_FAILURE, console, err_console, print_json
+from gcs.cli.tables import print_rich_table
 from gcs.errors import UsageError
 
 app = typer.Typer(no_args_is_help=True, help="Missions: upload, download, clear (WPL 110 / JSON).")
@@ -49,7 +50,7 @@ def _report(what: str, results: dict[int, str | None], json_out: bool, extra: di
                 if e is None
                 else f"[bold red]FAILED[/] {e}",
             )
-        console.print(t)
+        print_rich_table(t)
     failed = {s: e for s, e in results.items() if e is not None}
     for s, e in sorted(failed.items()):
         err_console.print(f"[bold red]error:[/] vehicle {s}: {e}", highlight=False)

@@ -22,7 +22,9 @@ from typing import Any
 
 import typer
 
-from gcs.cli.common import console, err_console, print_json
+from gcs.cli.common import err_console, print_json
+from gcs.cli.progress import progress
+from gcs.cli.tables import print_rich_table
 
 run_app = typer.Typer(no_args_is_help=True, help="Fly a planned mission in the simulator.")
 
@@ -54,7 +56,7 @@ def _show(res: dict[str, Any], json_out: bool) -> None:
     for k in _SHOW[res["mission"]]:
         v = res.get(k)
         t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-    console.print(t)
+    print_rich_table(t)
     err_console.print(f"run directory: {res['run_dir']}")
 
 
@@ -75,7 +77,9 @@ def formation(
         speed=speed, runs_root=runs, max_time_s=max_time, camera_fps=camera_fps,
         report=not no_report,
     )  # fmt: skip
-    _show(flight_formation.fly_formation_mission(scenario, opt), json_out)
+    with progress("mission run formation", enabled=not json_out):
+        res = flight_formation.fly_formation_mission(scenario, opt)
+    _show(res, json_out)
 
 
 @run_app.command("fss")
@@ -104,7 +108,9 @@ def fss(
         speed=speed, runs_root=runs, iterations=iterations, camera_fps=camera_fps,
         report=not no_report, field_source=field_source,
     )  # fmt: skip
-    _show(flight_swarm.fly_fss_mission(scenario, opt), json_out)
+    with progress("mission run fss", enabled=not json_out):
+        res = flight_swarm.fly_fss_mission(scenario, opt)
+    _show(res, json_out)
 
 
 @run_app.command("coverage")
@@ -122,4 +128,6 @@ def coverage(
     opt = flight_swarm.SwarmFlightOptions(
         speed=speed, runs_root=runs, camera_fps=camera_fps, report=not no_report
     )
-    _show(flight_swarm.fly_coverage_mission(scenario, opt), json_out)
+    with progress("mission run coverage", enabled=not json_out):
+        res = flight_swarm.fly_coverage_mission(scenario, opt)
+    _show(res, json_out)

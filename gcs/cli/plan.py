@@ -12,7 +12,9 @@ from typing import Any
 
 import typer
 
-from gcs.cli.common import EXIT_USAGE, console, err_console, fail, print_json
+from gcs.cli.common import EXIT_USAGE, err_console, fail, print_json
+from gcs.cli.progress import progress
+from gcs.cli.tables import print_rich_table
 
 app = typer.Typer(no_args_is_help=True, help="Plan formation, FSS and coverage missions offline.")
 
@@ -23,13 +25,21 @@ def _load(path: Path) -> Any:
     return load_scenario(path)
 
 
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_fmt(x) for x in v) or "—"
+    return str(v)
+
+
 def _summary(title: str, rows: dict[str, Any]) -> None:
     from rich.table import Table
 
     t = Table(title=title, show_header=False)
     for k, v in rows.items():
-        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-    console.print(t)
+        t.add_row(k, _fmt(v))
+    print_rich_table(t)
 
 
 @app.command("coverage")
@@ -44,9 +54,10 @@ def coverage(
     """PSO swarm distribution and deployment (eq. 14, Fig. 27)."""
     from gcs.planners.runner import run_coverage
 
-    res = run_coverage(
-        _load(scenario), str(plot) if plot else None, str(missions) if missions else None
-    )
+    with progress("plan coverage", enabled=not json_out):
+        res = run_coverage(
+            _load(scenario), str(plot) if plot else None, str(missions) if missions else None
+        )
     if json_out:
         print_json(res)
         return
@@ -83,7 +94,8 @@ def fss_cmd(
     """Tangible FSS vs basic FSS on the same map and start (eq. 13, Fig. 26)."""
     from gcs.planners.runner import run_fss
 
-    res = run_fss(_load(scenario), str(out) if out else None)
+    with progress("plan fss", enabled=not json_out):
+        res = run_fss(_load(scenario), str(out) if out else None)
     if json_out:
         print_json(res)
         return
@@ -130,7 +142,8 @@ def formation(
     if plot is not None and not plot.parent.is_dir():
         fail(f"--plot {plot}: folder {plot.parent} does not exist", EXIT_USAGE)
     cfg = _load(scenario)
-    res = run_formation(cfg, str(plot) if plot else None, str(missions) if missions else None)
+    with progress("plan formation", enabled=not json_out):
+        res = run_formation(cfg, str(plot) if plot else None, str(missions) if missions else None)
     if json_out:
         print_json(res)
         return

@@ -49,7 +49,7 @@ def progress(
     columns = [SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn()]
     if total is not None:
         columns += [BarColumn(), MofNCompleteColumn(), TextColumn("ETA"), TimeRemainingColumn()]
-    with Progress(*columns, console=err_console, transient=True) as bar:
+    with Progress(*columns, console=err_console, transient=True, refresh_per_second=4) as bar:
         task = bar.add_task(description, total=total)
         yield Step(
             lambda n=1.0: bar.advance(task, n),

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import typer
 from rich.console import Console
@@ -156,3 +156,25 @@ def key_values(
 WideOpt = typer.Option(
     False, "--wide", help="Every column of a row on one line, whatever the terminal width."
 )
+
+
+def print_rich_table(table: Any, *, wide: bool = False, console: Console | None = None) -> None:
+    """Print a :class:`rich.table.Table` (columns, header, title, cells as rich markup) the
+    way :func:`print_table` prints, within the console's width."""
+    from rich.markup import MarkupError
+
+    def cell(c: Any) -> Cell:
+        if isinstance(c, Text):
+            return c
+        try:
+            return Text.from_markup(str(c))
+        except MarkupError:
+            return str(c)
+
+    cols = [Col(str(c.header), "right" if c.justify == "right" else "left") for c in table.columns]
+    n = max((len(c._cells) for c in table.columns), default=0)
+    rows = [
+        [cell(c._cells[i]) if i < len(c._cells) else "" for c in table.columns] for i in range(n)
+    ]
+    title = table.title if isinstance(table.title, str) else None
+    print_table(cols, rows, title=title, wide=wide, header=table.show_header, console=console)

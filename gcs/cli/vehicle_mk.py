@@ -159,8 +159,9 @@ def info(
     if as_json:
         print_json(out)
         return
-    from rich.console import Console
     from rich.table import Table
+
+    from gcs.cli.tables import print_rich_table
 
     tab = Table(title=f"FlightCtrl on {out['link']}", show_header=False)
     tab.add_row("firmware", out["firmware"])
@@ -169,7 +170,7 @@ def info(
     tab.add_row("hardware errors", "yes" if out["hardware_errors"] else "none")
     for k, v in out.get("analog_labels", {}).items():
         tab.add_row(f"analog {k}", v)
-    Console().print(tab)
+    print_rich_table(tab)
 
 
 def telemetry(
@@ -221,6 +222,19 @@ def _live(board, duration: float) -> None:
         return tab
 
     end = time.monotonic() + duration if duration > 0 else math.inf
+    if not err_console.is_terminal:  # a log: one line a second
+        from rich.text import Text
+
+        try:
+            while time.monotonic() < end:
+                t = render()
+                pairs = [f"{c.header}={Text.from_markup(str(c._cells[0])).plain}"
+                         for c in t.columns]  # fmt: skip
+                err_console.print("  ".join(pairs), highlight=False, soft_wrap=True)
+                time.sleep(min(1.0, max(0.0, end - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        return
     try:
         with Live(render(), console=err_console, refresh_per_second=10) as live:
             while time.monotonic() < end:
@@ -313,8 +327,9 @@ def bench(
     if as_json:
         print_json(result)
         return
-    from rich.console import Console
     from rich.table import Table
+
+    from gcs.cli.tables import print_rich_table
 
     tab = Table(title=f"bench test (props off) on {result['link']}")
     cols = ("step", "cmd roll °", "cmd pitch °", "meas roll °", "meas pitch °", "motors", "acks")
@@ -330,4 +345,4 @@ def bench(
             row["motor_check"],
             str(row["acks"]),
         )
-    Console().print(tab)
+    print_rich_table(tab)
