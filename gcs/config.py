@@ -243,8 +243,12 @@ class FailsafeConfig(_Model):
     )
     board_silent_s: float = Field(0.5, gt=0, description="Board silent → stop and report [s].")
     ground_link_lost_s: float = Field(
-        3.0, gt=0, description="Ground link lost → finish the task, hover at its end [s]."
+        3.0, gt=0, description="Ground link lost → keep the task, hover at its end [s]."
     )
+    ground_lost_land_s: float = Field(
+        10.0, gt=0, description="Ground link lost this much longer → land [s]."
+    )
+    camera_lost_s: float = Field(5.0, gt=0, description="No camera frame this long → land [s].")
     setpoint_timeout_s: float = Field(
         0.5, gt=0, description="Board side: no setpoint this long → hover, then land [s]."
     )

@@ -388,6 +388,11 @@ class MavlinkBoard:
                 who = f"{self.url}: system {self.target[0]}"
                 raise LinkError(f"{who} refused {name} (MAV_RESULT {res})")
 
+    def disarm(self, timeout_s: float = 1.0) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM 0 (an autopilot refuses it in the air); returns the
+        MAV_RESULT, LinkError when no COMMAND_ACK comes within ``timeout_s``."""
+        return self.command(self.mv.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, timeout_s=timeout_s)
+
     def close(self) -> None:
         self._stop.set()
         for th in (self._writer, self._reader):

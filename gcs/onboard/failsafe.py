@@ -1,4 +1,4 @@
-"""The onboard failsafes: a small explicit state machine (issue 6, item 5).
+"""The onboard failsafes: a small explicit state machine.
 
 Modes and what the loop flies in each (:mod:`gcs.onboard.loop`)::
 
@@ -7,26 +7,33 @@ Modes and what the loop flies in each (:mod:`gcs.onboard.loop`)::
     COAST    the target's pattern is not seen, the estimate coasts on odometry (<= hold_s)
     HOLD     pattern lost longer than ``detection_hold_s``: hover on odometry where we are
     LAND     descend on odometry at ``land_speed_m_s`` (latched)
-    LANDED   on the ground: minimum thrust (latched)
-    STOPPED  the flight board is silent: stop sending, report (latched)
+    LANDED   on the ground: minimum thrust; the process then disarms and ends (latched)
+    STOPPED  the flight board went silent while the vehicle was on the ground: nothing to
+             land, stop sending, report (latched)
 
 Transitions (highest priority first; each is logged with its reason and kept in
 :attr:`Failsafe.transitions`):
 
-1. board silent longer than ``board_silent_s`` → STOPPED;
+1. board silent (its ``is_alive`` false) → LAND on the estimate in flight — the board may
+   still hear the set-points (a link lost one way), and the height estimate coasts on the
+   thrust model, so the descent reaches LANDED by rule 7 —, STOPPED on the ground (the level
+   trim);
 2. attitude beyond ``max_tilt_deg``, height above ``max_altitude_m``, horizontal odometry
    distance from the origin beyond ``geofence_radius_m`` → LAND;
-3. pattern not seen for ``detection_land_s`` (counted from the last used detection, or from
+3. no camera frame for ``camera_lost_s`` (only when the loop watches a camera) → LAND;
+4. ground link lost for ``ground_lost_land_s`` more after it counted as lost → LAND;
+5. pattern not seen for ``detection_land_s`` (counted from the last used detection, or from
    entering TRACK if it was never seen) → LAND;
-4. pattern not seen for ``detection_hold_s`` → HOLD; seen again (estimate valid) → TRACK;
-5. not seen for ``coast_after_s`` (0.25 s: longer than one missed frame plus the
+6. pattern not seen for ``detection_hold_s`` → HOLD; seen again (estimate valid) → TRACK;
+   not seen for ``coast_after_s`` (0.25 s: longer than one missed frame plus the
    N-consecutive re-confirmation at 30 fps) → COAST; seen → TRACK;
-6. LAND with the height below ``landed_height_m`` for ``landed_dwell_s`` → LANDED.
+7. LAND with the height below ``landed_height_m`` for ``landed_dwell_s`` → LANDED.
 
-The ground link is not a mode: losing it (no ground heartbeat for ``ground_link_lost_s``) sets
-:attr:`ground_lost`, logs it, and the target keeps its task — a trajectory finishes and the
+Losing the ground link (no ground heartbeat for ``ground_link_lost_s``) first sets
+:attr:`ground_lost` and logs it, and the target keeps its task — a trajectory goes on and the
 vehicle hovers at its end; a ground-streamed setpoint becomes a hover at the last one
-(:mod:`gcs.onboard.targets`).  Times in seconds, angles in radians unless named ``_deg``.
+(:mod:`gcs.onboard.targets`) — for ``ground_lost_land_s``; the link back within that time
+clears it.  Times in seconds, angles in radians unless named ``_deg``.
 """
 
 from __future__ import annotations
@@ -73,7 +80,9 @@ class FailsafeInputs:
     None when unknown; pos_xy_m: odometry position (frame O) [m]; needs_vision: the target is
     pattern-relative; since_detection_s: time since the last used detection of its pattern;
     fresh_detection: this frame's detection was used; ground_alive: ground heartbeat seen
-    recently (None = no ground link configured).
+    recently (None = no ground link configured); since_frame_s: time since the last camera
+    frame (None = no camera watched); on_ground: the vehicle rests on the ground (the level
+    trim before the take-off).
     """
 
     time_s: float
@@ -87,6 +96,8 @@ class FailsafeInputs:
     fresh_detection: bool
     ground_alive: bool | None = None
     takeoff_done: bool = True
+    since_frame_s: float | None = None
+    on_ground: bool = False
 
 
 class Failsafe:
@@ -109,6 +120,7 @@ class Failsafe:
         self.landed_dwell_s = landed_dwell_s
         self.transitions: list[Transition] = []
         self.ground_lost = False
+        self._ground_lost_at = 0.0
         self.ground_events: list[tuple[float, str]] = []
         self._track_since = start_time_s
         self._low_since: float | None = None
@@ -134,6 +146,7 @@ class Failsafe:
         if i.ground_alive is not None:
             if not i.ground_alive and not self.ground_lost:
                 self.ground_lost = True
+                self._ground_lost_at = t
                 self.ground_events.append((t, "ground link lost: keeping the task"))
                 log.warning("t=%.2fs ground link lost: keeping the task, hover at its end", t)
             elif i.ground_alive and self.ground_lost:
@@ -141,13 +154,13 @@ class Failsafe:
                 self.ground_events.append((t, "ground link back"))
                 log.info("t=%.2fs ground link back", t)
 
-        if self.mode == Mode.STOPPED:
+        if self.mode in (Mode.STOPPED, Mode.LANDED):
             return self.mode
         if not i.board_alive:
-            self._go(t, Mode.STOPPED, f"flight board silent > {c.board_silent_s:g} s")
-            return self.mode
-        if self.mode == Mode.LANDED:
-            return self.mode
+            if i.on_ground:
+                self._go(t, Mode.STOPPED, "flight board silent on the ground")
+                return self.mode
+            self._go(t, Mode.LAND, "flight board silent: landing on the estimate")
 
         # limits
         max_tilt = math.radians(c.max_tilt_deg)
@@ -160,6 +173,11 @@ class Failsafe:
         dist = math.hypot(*i.pos_xy_m)
         if dist > c.geofence_radius_m:
             self._go(t, Mode.LAND, f"geofence: {dist:.1f} m > {c.geofence_radius_m:g} m")
+        if i.since_frame_s is not None and i.since_frame_s > c.camera_lost_s:
+            self._go(t, Mode.LAND, f"camera: no frame for {i.since_frame_s:.1f} s")
+        if self.ground_lost and t - self._ground_lost_at > c.ground_lost_land_s:
+            lost_s = t - self._ground_lost_at
+            self._go(t, Mode.LAND, f"ground link lost {lost_s:.1f} s > {c.ground_lost_land_s:g} s")
 
         if self.mode == Mode.LAND:
             if i.height_m is not None and i.height_m < self.landed_height_m:

@@ -173,6 +173,7 @@ class OnboardLoop:
         min_rate_hz: float = 20.0,
         start_mode: Mode = Mode.TAKEOFF,
         neighbour_velocity: bool | None = None,
+        watch_camera: bool = False,
     ) -> None:
         self.cfg = cfg
         self.board = board
@@ -227,6 +228,9 @@ class OnboardLoop:
         self.takeoff_guard_events: list[tuple[float, str]] = []
         """(time, text) of every take-off guard action (also logged and sent as STATUSTEXT)."""
         self._last_step_t = -math.inf
+        self.watch_camera = watch_camera
+        """Frames are expected: none for ``failsafe.camera_lost_s`` lands (the process)."""
+        self._last_frame_t = clock.now()
         self._n_trans = 0
         self._n_ground = 0
         self.steps = 0
@@ -486,6 +490,8 @@ class OnboardLoop:
     def _step(self, t_frame: float | None, dets: list[Detection], t_in: float) -> StepInfo:
         t = self.clock.now()
         self._last_step_t = t
+        if t_frame is not None:
+            self._last_frame_t = t
         self.steps += 1
         if self.level_trim_rad is None:
             if self._trim_start is None:
@@ -516,6 +522,8 @@ class OnboardLoop:
                 fresh_detection=fresh,
                 ground_alive=self.relay.ground_alive() if self.relay else None,
                 takeoff_done=takeoff_done,
+                since_frame_s=t - self._last_frame_t if self.watch_camera else None,
+                on_ground=self.fs.mode == Mode.TAKEOFF and self.level_trim_rad is None,
             )
         )
         if mode in (Mode.TRACK, Mode.COAST) and self._mode_ref_mode is not None:

@@ -17,13 +17,20 @@ arriving when two wait pushes out the oldest, counted as dropped by the loop —
 descheduled for up to a frame period processes the frame late instead of losing it, and never
 runs more than a frame behind); the main thread takes frames
 (camera rate) or, after a control period without one, runs a control step on odometry, so the
-board sees setpoints at ≥ 20 Hz whatever the camera does.
+board sees setpoints at ≥ 20 Hz whatever the camera does.  A camera that fails (a read
+error, a stream that closes, a device that stops) ends the camera thread only: the loop goes on
+on odometry and its failsafe lands the vehicle after ``failsafe.camera_lost_s`` without a frame
+(a source that merely times out keeps its thread waiting for frames).
+
+End: the run ends at ``duration_s``, on ``stop``, at STOPPED, or ``LANDED_END_S`` after
+LANDED — then the board is disarmed (:meth:`~gcs.links.mavlink.MavlinkBoard.disarm`, where it
+has one) and :class:`RunSummary` is returned in every case.
 
 Time: one clock (``clock``): ``wall`` = :class:`gcs.clock.WallClock` (``clock_rate`` k runs k×
 faster, to pair with ``gcs sim --speed k``); ``sim`` = :class:`gcs.clock.ReferenceClock` at the
 same rate, following the simulated exposure times of the ``sim://`` camera's frames (the
 simulator drops time it cannot keep up with; a wall clock would not) — opt-in, see
-docs/ONBOARD.md "Clock"; ``auto`` = ``wall`` for now.  Every time stamp (frames, telemetry,
+docs/ONBOARD.md "Clock"; ``auto`` = ``wall``.  Every time stamp (frames, telemetry,
 logs) comes from it.
 """
 
@@ -57,6 +64,11 @@ from gcs.types import FlightBoard
 
 log = logging.getLogger(__name__)
 
+LANDED_END_S = 1.0
+"""Minimum thrust after LANDED before the process disarms the board and ends [s]."""
+CAMERA_JOIN_S = 2.0
+"""Wait for the camera thread at the end [s, wall]."""
+
 
 @dataclass
 class RunSummary:
@@ -79,6 +91,11 @@ class RunSummary:
     clock: dict[str, Any] = field(default_factory=dict)
     """``kind`` (class name), ``rate``; a ReferenceClock adds its ``updates``, ``anchors``,
     ``ignored`` counts."""
+    camera_error: str = ""
+    """Why the camera thread ended during the run ("" = it did not)."""
+    disarmed: bool | None = None
+    """The board acknowledged the disarm after LANDED (None: not landed, or a board without
+    a disarm command)."""
 
 
 def make_detector(cfg: VehicleConfig, max_patterns: int | None = 4):
@@ -213,9 +230,9 @@ def open_board(cfg: VehicleConfig, clock: Clock, signing_key: bytes | None = Non
     except GcsError:
         mb.close()
         raise
-    # issue 6 (CPU per frame): of the ~110 telemetry messages/s a PX4-class autopilot streams,
-    # the process reads ATTITUDE, DISTANCE_SENSOR, OPTICAL_FLOW, SYS_STATUS and HEARTBEAT; the
-    # rest is turned off on this link (the ground station's streams are its own)
+    # CPU per frame: of the ~110 telemetry messages/s a PX4-class autopilot streams, the process
+    # reads ATTITUDE, DISTANCE_SENSOR, OPTICAL_FLOW, SYS_STATUS and HEARTBEAT; the rest is
+    # turned off on this link (the ground station's streams are its own)
     res = mb.stop_unread_streams()
     refused = [n for n, r in res.items() if r != 0]  # MAV_RESULT_ACCEPTED = 0
     if refused:
@@ -266,13 +283,17 @@ class _Mailbox:
             self.cond.notify()
 
     def take(self, timeout: float) -> Frame | None:
+        """The oldest frame, waiting up to ``timeout`` [s, wall] for one (also after the
+        camera ended: the wait paces the loop's odometry steps)."""
         with self.cond:
-            if not self.frames and not self.ended:
+            if not self.frames:
                 self.cond.wait(timeout)
             return self.frames.popleft() if self.frames else None
 
 
 def _camera_thread(cam: CameraSource, box: _Mailbox, stop: threading.Event) -> None:
+    """Read frames into ``box`` until ``stop`` or the camera's end; a failure ends the thread
+    only (kept in ``box.error``, logged): the loop's failsafe lands without frames."""
     try:
         while not stop.is_set():
             f = cam.read()
@@ -281,12 +302,32 @@ def _camera_thread(cam: CameraSource, box: _Mailbox, stop: threading.Event) -> N
                     break
                 continue
             box.put(f)
-    except BaseException as e:  # handed to the main thread
+    except GcsError as e:
         box.error = e
+        log.warning("camera: %s", e)
+    except Exception as e:  # a bug in a source must not take the flight down with it
+        box.error = e
+        log.exception("camera thread failed")
     finally:
         with box.cond:
             box.ended = True
             box.cond.notify()
+
+
+def _disarm(board: Any) -> bool | None:
+    """Disarm a landed vehicle's board (None: the board has no disarm command); a refusal or
+    no answer is logged and returned as False."""
+    disarm = getattr(board, "disarm", None)
+    if disarm is None:
+        return None
+    try:
+        res = disarm()
+    except GcsError as e:
+        log.warning("disarm after landing: %s", e)
+        return False
+    if res != 0:  # MAV_RESULT_ACCEPTED = 0
+        log.warning("disarm after landing: refused (MAV_RESULT %s)", res)
+    return res == 0
 
 
 def run_onboard(
@@ -302,8 +343,8 @@ def run_onboard(
     camera: CameraSource | None = None,
     on_ready: Callable[[dict[str, Any]], None] | None = None,
 ) -> RunSummary:
-    """Run one vehicle's onboard loop until ``duration_s`` (clock seconds), ``stop``, the
-    camera's end, or a latched stop (board silent / landed).
+    """Run one vehicle's onboard loop until ``duration_s`` (clock seconds), ``stop``, or a
+    latched end (STOPPED; LANDED, then disarmed) — module docstring, *End*.
 
     ``on_ready(info)`` is called once everything is open, the board started and the loop is
     about to run (``info``: sysid, name, tlog, csv paths) — a launcher's readiness signal.
@@ -366,6 +407,7 @@ def run_onboard(
             relay=relay,
             exp_log=exp,
             truth_fn=truth_fn,
+            watch_camera=True,
         )
         params.attach(loop)
         box = _Mailbox(t_start=clock.now())
@@ -386,18 +428,15 @@ def run_onboard(
                 info = loop.on_frame(f)
                 latencies.append(info.latency_s)
             else:
-                if box.error is not None:
-                    raise box.error
-                if box.ended:
-                    break
                 loop.tick()
-            # latched end states: stopped at once; landed after 1 s more of minimum thrust
             if loop.fs.mode == Mode.STOPPED or (
-                loop.fs.mode == Mode.LANDED and clock.now() - loop.fs.transitions[-1].time_s > 1.0
+                loop.fs.mode == Mode.LANDED
+                and clock.now() - loop.fs.transitions[-1].time_s > LANDED_END_S
             ):
                 break
         stop.set()
-        th.join(timeout=2.0)
+        disarmed = _disarm(board) if loop.fs.mode == Mode.LANDED else None
+        th.join(timeout=CAMERA_JOIN_S)
         elapsed = max(clock.now() - t0, 1e-9)
         stats = camera.stats
         lat_sorted = sorted(latencies)
@@ -421,6 +460,8 @@ def run_onboard(
                 "rate": clock_rate,
                 **dict(getattr(clock, "stats", {})),
             },
+            camera_error=str(box.error or ""),
+            disarmed=disarmed,
         )
     finally:
         stop.set()

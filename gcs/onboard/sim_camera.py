@@ -16,6 +16,11 @@ look older and older to the estimator.  Dropped frames are gaps in ``seq``.  Wit
 is also the clock's reference: onboard time then passes as fast as simulated time, also when
 the simulator drops time it cannot keep up with.
 
+A dropout (no frame for ``timeout_s``) is not an error: :meth:`SimCameraSource.read` returns
+None and counts it in ``timeouts``, and the next call waits again (the onboard's failsafe
+decides what a camera without frames means).  A stream that stalls inside a frame, sends a
+corrupt header or closes raises (:class:`~gcs.errors.LinkError`, :class:`~gcs.errors.DataError`).
+
 Reading (documented choice): the socket is blocking with a kernel receive timeout
 (``SO_RCVTIMEO``) and each part of a frame (header, pixels) is one ``recv_into(…,
 MSG_WAITALL)`` straight into its final buffer — one copy (kernel → the frame's array), two
@@ -51,7 +56,7 @@ class SimCameraSource:
     ended = False
 
     def __init__(
-        self, url: str, clock: Clock, vehicle: int | None = None, timeout_s: float = 5.0
+        self, url: str, clock: Clock, vehicle: int | None = None, timeout_s: float = 1.0
     ) -> None:
         self.url = url
         self.clock = clock
@@ -80,27 +85,36 @@ class SimCameraSource:
         self._offsets: deque[float] = deque(maxlen=OFFSET_WINDOW)
         self._last_seq: int | None = None
         self.truth_row = None  # the stream carries no ground truth
+        self.timeouts = 0
+        """Reads that returned None: no frame began within ``timeout_s``."""
 
-    def _recv_into(self, view: memoryview) -> None:
+    def _recv_into(self, view: memoryview, *, idle_ok: bool = False) -> bool:
         """Fill ``view`` from the socket (one copy: kernel → the frame's own buffer; one
-        ``MSG_WAITALL`` call unless the receive timeout or a signal cuts it short)."""
+        ``MSG_WAITALL`` call unless the receive timeout or a signal cuts it short).  False
+        when ``idle_ok`` and nothing at all came within the timeout (a frame boundary)."""
         got, n = 0, len(view)
         while got < n:
             try:
                 k = self.sock.recv_into(view[got:], n - got, socket.MSG_WAITALL)
             except (TimeoutError, BlockingIOError):  # SO_RCVTIMEO expired without data
+                if idle_ok and got == 0:
+                    return False
                 raise LinkError(
-                    f"{self.url}: no frame within the timeout ({self.timeout_s:g} s)"
+                    f"{self.url}: the stream stalled inside a frame for {self.timeout_s:g} s"
                 ) from None
             except OSError as e:
                 raise LinkError(f"{self.url}: {e}") from None
             if k == 0:
                 raise LinkError(f"{self.url}: the simulator closed the camera stream")
             got += k
+        return True
 
     def read(self) -> Frame | None:
+        """The next frame, or None when none began within ``timeout_s`` (module docstring)."""
         head = bytearray(HEADER.size)
-        self._recv_into(memoryview(head))
+        if not self._recv_into(memoryview(head), idle_ok=True):
+            self.timeouts += 1
+            return None
         magic, seq, t_sim, _wall, _sysid, w, h, nbytes = HEADER.unpack(head)
         if magic != MAGIC or nbytes != w * h:
             raise DataError(f"{self.url}: corrupt frame header (magic {magic!r}, {nbytes} bytes)")

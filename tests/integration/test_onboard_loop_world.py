@@ -155,7 +155,8 @@ def test_ground_link_lost_keeps_the_path_and_hovers_at_its_end(tmp_path):
         r._last_gcs = 0.0  # a ground station was heard at t=0, then never again
         return r
 
-    cfg = minimal_vehicle_cfg()
+    # the task goes on for ground_lost_land_s (then it lands: test_onboard_failsafes.py)
+    cfg = minimal_vehicle_cfg(failsafe={"ground_lost_land_s": 30.0})
     world, loop, _b, _ = run(cfg, "path:0,0,-1.5;3,0,-1.5@0.5", 16.0, relay=relay)
     assert loop.fs.ground_lost
     assert "keeping the task" in loop.fs.ground_events[0][1]

@@ -103,7 +103,7 @@ def open_mav_board(sim, cfg):
 
 
 @pytest.mark.timeout(120)
-def test_mavlink_board_holds_pattern_then_board_silent_stops_and_sim_lands():
+def test_mavlink_board_holds_pattern_then_board_silent_lands_on_the_estimate():
     cfg = mav_cfg()
     sim = Sim("mavlink", cfg)
     board = open_mav_board(sim, cfg)
@@ -120,11 +120,12 @@ def test_mavlink_board_holds_pattern_then_board_silent_stops_and_sim_lands():
         assert loop.fs.mode == Mode.TRACK, [str(t) for t in loop.fs.transitions]
         assert truth_error(sim.world) < 0.15
         assert board.sent > 20 * 14 * 0.9  # >= 20 Hz of SET_ATTITUDE_TARGET
-        # injected fault: the autopilot goes silent -> STOPPED; its own failsafe lands it
+        # injected fault: the autopilot goes silent (and deaf) -> LAND on the estimate, LANDED
+        # when the estimate is down; the autopilot's own set-point-loss failsafe lands it
         sim.server.boards.vehicles[0].silent = True
         fly(sim, loop, cfg, 30.0)
-        assert loop.fs.mode == Mode.STOPPED
-        assert "silent" in loop.fs.transitions[-1].reason
+        assert loop.fs.mode == Mode.LANDED, [str(t) for t in loop.fs.transitions]
+        assert "silent" in loop.fs.transitions[-2].reason
         v = sim.world.vehicle(0)
         assert v.on_ground and not v.crashed
     finally:

@@ -88,14 +88,34 @@ def test_corrupt_header_is_a_data_error():
         th.join(5)
 
 
-def test_silent_stream_times_out_with_the_url_and_a_half_frame_too():
+def test_a_dropout_is_no_frame_and_the_stream_goes_on():
+    resume = threading.Event()
+
+    def script(conn: socket.socket) -> None:
+        conn.sendall(_frame(0, 0.0, 0))
+        resume.wait(5)  # silent until the reader has timed out once
+        conn.sendall(_frame(1, 0.1, 1))
+
+    cam, th = _open(script, timeout_s=0.2)
+    try:
+        assert cam.read().seq == 0
+        assert cam.read() is None and cam.timeouts == 1
+        resume.set()
+        assert cam.read().seq == 1
+    finally:
+        cam.close()
+        th.join(5)
+    assert not cam.ended and cam.stats.frames == 2
+
+
+def test_a_stream_stalled_inside_a_frame_is_a_link_error_with_the_url():
     def script(conn: socket.socket) -> None:
         conn.sendall(_frame(0, 0.0, 0)[: HEADER.size + 100])  # stalls mid-frame
         time.sleep(2.0)
 
     cam, th = _open(script, timeout_s=0.3)
     try:  # the peer stays silent for 2 s, then closes: the timeout must come first
-        with pytest.raises(LinkError, match=r"sim://127\.0\.0\.1:\d+: no frame within the timeout"):
+        with pytest.raises(LinkError, match=r"sim://127\.0\.0\.1:\d+: the stream stalled inside"):
             cam.read()
     finally:
         cam.close()

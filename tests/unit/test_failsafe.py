@@ -80,11 +80,30 @@ def test_never_seen_counts_from_track_entry():
     assert fs.step(inp(5.5, since_detection_s=math.inf, fresh_detection=False)) == Mode.LAND
 
 
-def test_board_silent_stops_and_wins():
+def test_board_silent_in_flight_lands_on_the_estimate_and_wins():
     fs = tracking()
-    assert fs.step(inp(1.0, board_alive=False, roll_rad=1.0)) == Mode.STOPPED
-    assert "silent" in fs.transitions[-1].reason
+    assert fs.step(inp(1.0, board_alive=False, roll_rad=1.0)) == Mode.LAND
+    assert fs.transitions[-1].reason == "flight board silent: landing on the estimate"
+    assert fs.step(inp(2.0, since_detection_s=0.0)) == Mode.LAND  # latched
+    assert fs.step(inp(2.1, board_alive=False, height_m=0.05)) == Mode.LAND
+    assert fs.step(inp(2.7, board_alive=False, height_m=0.05)) == Mode.LANDED
+
+
+def test_board_silent_on_the_ground_stops():
+    fs = Failsafe(CFG)
+    assert fs.step(inp(0.5, board_alive=False, takeoff_done=False, on_ground=True)) == Mode.STOPPED
+    assert "on the ground" in fs.transitions[-1].reason
     assert fs.step(inp(2.0)) == Mode.STOPPED  # latched
+
+
+def test_camera_without_frames_lands_after_camera_lost_s_for_any_target():
+    fs = tracking()
+    kw = dict(needs_vision=False, since_detection_s=math.inf, fresh_detection=False)
+    assert fs.step(inp(1.0, since_frame_s=CFG.camera_lost_s - 0.01, **kw)) == Mode.TRACK
+    assert fs.step(inp(1.1, since_frame_s=CFG.camera_lost_s + 0.01, **kw)) == Mode.LAND
+    assert fs.transitions[-1].reason.startswith("camera: no frame for 5.0 s")
+    fs = tracking()  # None: no camera watched
+    assert fs.step(inp(9.0, since_frame_s=None, **kw)) == Mode.TRACK
 
 
 def test_limits_land():
@@ -117,6 +136,19 @@ def test_ground_link_lost_keeps_task():
     assert fs.ground_lost and "keeping the task" in fs.ground_events[-1][1]
     fs.step(inp(2.0, ground_alive=True))
     assert not fs.ground_lost and len(fs.ground_events) == 2
+
+
+def test_ground_link_lost_longer_than_ground_lost_land_s_lands():
+    fs = tracking()
+    assert fs.step(inp(1.0, ground_alive=False)) == Mode.TRACK
+    assert fs.step(inp(1.0 + CFG.ground_lost_land_s - 0.01, ground_alive=False)) == Mode.TRACK
+    assert fs.step(inp(1.0 + CFG.ground_lost_land_s + 0.01, ground_alive=False)) == Mode.LAND
+    assert fs.transitions[-1].reason.startswith("ground link lost 10.0 s > 10 s")
+    fs = tracking()  # back in time: the task goes on, and a later loss counts afresh
+    fs.step(inp(1.0, ground_alive=False))
+    fs.step(inp(5.0, ground_alive=True))
+    fs.step(inp(12.0, ground_alive=False))
+    assert fs.step(inp(20.0, ground_alive=False)) == Mode.TRACK
 
 
 def test_odometry_targets_ignore_detections():
