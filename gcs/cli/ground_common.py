@@ -2,7 +2,7 @@
 
 Every ground command takes ``--connect URL`` (repeatable; default ``udpin:0.0.0.0:14550``, or
 ``$GCS_CONNECT``), ``--keys DIR`` (signing keys, default ``$GCS_KEYS_DIR`` or
-``~/.config/gcs/keys``) and ``--wait S`` (how long to listen for heartbeats).  Vehicles are
+``~/.config/gcs/keys``) and ``--wait S`` (how long to listen for heartbeats, or ``$GCS_WAIT``).  Vehicles are
 chosen with ``--sysid N`` (repeatable) or ``--all`` (every vehicle that answered within
 ``--wait``); with neither, the one vehicle that answers is used (an error if several do).
 """
@@ -33,7 +33,9 @@ ConnectOpt = typer.Option(
 )
 SysidOpt = typer.Option([], "--sysid", "-s", help="Vehicle system id (repeatable).")
 AllOpt = typer.Option(False, "--all", "-a", help="Every vehicle that answers within --wait.")
-WaitOpt = typer.Option(2.0, "--wait", "-w", min=0.1, help="Listen this long for vehicles [s].")
+WaitOpt = typer.Option(
+    2.0, "--wait", "-w", min=0.1, envvar="GCS_WAIT", help="Listen this long for vehicles [s]."
+)
 KeysOpt = typer.Option(
     None,
     "--keys",

@@ -63,13 +63,37 @@ _NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 _FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])
 
 
+def _euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll) (body to world)."""
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])  # fmt: skip
+
+
+def _quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w), w >= 0, of a rotation matrix (Shepperd: the largest diagonal term)."""
+    t = np.trace(r)
+    k = int(np.argmax([t, r[0, 0], r[1, 1], r[2, 2]]))
+    if k == 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        q = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4)
+    else:
+        i, j, m = (k - 1, k % 3, (k + 1) % 3)
+        s = 2.0 * math.sqrt(1.0 + r[i, i] - r[j, j] - r[m, m])
+        v = [0.0, 0.0, 0.0]
+        v[i], v[j], v[m] = s / 4, (r[j, i] + r[i, j]) / s, (r[m, i] + r[i, m]) / s
+        q = (v[0], v[1], v[2], (r[m, j] - r[j, m]) / s)
+    sign = -1.0 if q[3] < 0 else 1.0
+    return tuple(float(sign * x) for x in q)  # type: ignore[return-value]
+
+
 def quaternion_enu_flu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """Orientation (x, y, z, w) of body FLU in ENU from roll, pitch, yaw [rad] of FRD in NED."""
-    from scipy.spatial.transform import Rotation
-
-    r_ned_frd = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
-    q = Rotation.from_matrix(_NED_TO_ENU @ r_ned_frd @ _FRD_TO_FLU).as_quat()
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return _quaternion(_NED_TO_ENU @ _euler_zyx(roll, pitch, yaw) @ _FRD_TO_FLU)
 
 
 def _num(v: Any) -> float | None:

@@ -30,6 +30,16 @@ def test_axes_agree(roll, pitch, yaw):
     assert np.allclose(r_enu_flu.apply([0.0, 0.0, 1.0]), -_ned_to_enu(down_ned), atol=1e-9)
 
 
+@given(angle, st.floats(-1.5, 1.5), angle)
+def test_same_rotation_as_scipy(roll, pitch, yaw):
+    r_ned_frd = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    t = np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]])
+    want = Rotation.from_matrix(t @ r_ned_frd @ np.diag([1.0, -1, -1]))
+    got = Rotation.from_quat(quaternion_enu_flu(roll, pitch, yaw))
+    assert (want.inv() * got).magnitude() < 1e-9
+    assert quaternion_enu_flu(roll, pitch, yaw)[3] >= 0
+
+
 def test_north_is_ninety_degrees_in_enu():
     x, y, z, w = quaternion_enu_flu(0.0, 0.0, 0.0)
     assert (x, y) == (0.0, 0.0) and math.isclose(2 * math.atan2(z, w), math.pi / 2)
