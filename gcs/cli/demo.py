@@ -1,10 +1,12 @@
-"""``gcs demo [--headless] [--duration S] [--out DIR]``: the main job, end to end, in simulation.
+"""``gcs demo [--headless] [--board B] [--duration S] [--out DIR]``: the main job, end to end, in
+simulation.
 
 Starts, through the launcher (:mod:`gcs.experiments.launch`), each as its own OS process that
 talks only through the real protocols:
 
 1. ``gcs sim`` with three vehicles in line (2.5 m apart, facing north) and a static pattern
-   (ID 0, ahead of the leader, facing south): MAVLink 2 boards on UDP, a rendered camera stream
+   (ID 0, ahead of the leader, facing south): MAVLink 2 boards on UDP (``--board mikrokopter``:
+   the paper's MikroKopter FlightCtrl and PX4Flow, each on a pty), a rendered camera stream
    per vehicle, ground truth logged to ``sim/truth.csv``;
 2. one ``gcs onboard run`` per vehicle (the paper's "3 MAVs in line", Sect. 5, with a moving
    leader as in Fig. 11–12): the leader (pattern ID 1) takes off and flies a path north on its
@@ -20,18 +22,20 @@ talks only through the real protocols:
    pattern, control error, and a top-view strip of the chain), or, with ``--headless`` or
    when stdout is not a terminal, a line per event (a mode change, a status text) and a line
    per vehicle every ``--every`` seconds;
-4. after ``--duration`` seconds of flight MAV_CMD_NAV_LAND to every onboard computer; the
-   onboards descend, report LANDED and exit; then every process is stopped (the launcher:
+4. after ``--duration`` seconds of mission time (simulated, from the first vehicle leaving the
+   ground: the report's time axis, also the live view's ``t``) MAV_CMD_NAV_LAND to every
+   onboard computer; the onboards descend, report LANDED and exit; then every process is
+   stopped (the launcher:
    SIGTERM to each process group, then SIGKILL) and the report is written (``gcs report``).
 
 Run folder (default ``runs/<YYYYmmdd-HHMMSS>-demo``; see the launcher for the layout):
 ``run.json``, ``scenario.toml``, ``vehicles/``, ``sim/truth.csv``, ``<name>/`` onboard logs,
-``clock_offsets.json`` (simulated time minus each onboard's clock, measured from the
-LANDING_TARGET/HEARTBEAT time stamps as they arrive: it puts the onboard logs on the truth
-log's time axis for the report), ``formation.json`` (followers' true errors) and the report
-(``report.md``, PNGs).  The followers' error is the Table 2 one: the distance between the true
+``clock_offsets.json`` (simulated time minus each onboard's clock, measured on the ground from
+the LANDING_TARGET time stamps as they arrive — the report prefers the exact offset from the
+camera frames' simulated time stamps in the onboard logs), ``formation.json`` (true errors and
+their series) and the report (``report.md``, PNGs).  The followers' error is the Table 2 one: the distance between the true
 position and the equilibrium (the true pose of the followed pattern minus the offset, turned by
-the follower's true heading), over the flight after ``SETTLE_S`` (take-off and acquisition).
+the follower's true heading), over the mission after ``SETTLE_S`` (take-off and acquisition).
 
 With ``--signing`` every MAVLink link is signed (MAVLink 2 signing): a new key per vehicle is
 written to ``<run>/keys/<sysid>.key`` (0600) and named as each vehicle's ``ground.signing_key``;
@@ -67,7 +71,7 @@ MAST_M = (0.0, 0.0, -0.25)
 """Where each vehicle carries its ring (body FRD [m]): on a mast, clear of its body."""
 LEADER_SPEED_M_S = 0.25
 SETTLE_S = 8.0
-"""Flight time excluded from the followers' statistics: take-off and first acquisition [s]."""
+"""Mission time excluded from the true-error statistics: take-off and first acquisition [s]."""
 NAMES = ("leader", "follower1", "follower2")
 ROLES = ("leader", "follower-1", "follower-2")
 MODES = ("takeoff", "track", "coast", "hold", "land", "landed", "stopped")
@@ -120,9 +124,14 @@ def demo_vehicles(
 
 
 def demo_spec(
-    duration_s: float, ground_port: int, run_dir: Path, keys_dir: Path | None = None
+    duration_s: float,
+    ground_port: int,
+    run_dir: Path,
+    keys_dir: Path | None = None,
+    board: str = "mavlink",
 ) -> Any:
-    """The launcher's spec of the demo (module docstring)."""
+    """The launcher's spec of the demo (module docstring); ``board``: the flight-board protocol
+    every vehicle's simulated board serves (``mavlink`` | ``mikrokopter``)."""
     from gcs.experiments.launch import LaunchSpec, VehicleLaunch
 
     vs = demo_vehicles(duration_s, keys_dir)
@@ -132,7 +141,7 @@ def demo_spec(
         name="demo",
         vehicles=[VehicleLaunch(c, p, target=t, role=r) for c, p, t, r in vs],
         world={"static_patterns": static},
-        board="mavlink",
+        board=board,
         duration_s=None,  # the demo lands them, then they exit on their own
         runs_root=run_dir.parent,
         ground_url=f"udpout:127.0.0.1:{ground_port}",
@@ -229,6 +238,29 @@ class Monitor:
             return out
 
 
+TAKEOFF_TIMEOUT_S = 60.0
+"""Wall seconds the demo waits for the first take-off on top of ``--duration``."""
+
+
+class MissionClock:
+    """Mission time [s] for the live view: simulated time since the first vehicle left the
+    ground (the report's time axis, :func:`gcs.runreport.takeoff_time`); 0 before take-off."""
+
+    def __init__(self, truth_csv: Path, sim_time: Any) -> None:
+        self.truth_csv, self.sim_time = truth_csv, sim_time
+        self.t0: float | None = None
+        self._next = 0.0
+
+    def now(self) -> float:
+        from gcs.runreport import takeoff_time
+
+        if self.t0 is None and time.monotonic() >= self._next:
+            self._next = time.monotonic() + 0.5
+            self.t0 = takeoff_time(self.truth_csv)
+        t = self.sim_time()
+        return 0.0 if self.t0 is None or t is None else max(0.0, t - self.t0)
+
+
 def _follow_id(target: str) -> int | None:
     if target.startswith("pattern:"):
         return int(target[8:].split("@")[0])
@@ -316,7 +348,9 @@ def _progress(gs: Any, mon: Monitor, vehicles: list, t_flight: float) -> list[st
 def formation_errors(
     truth_csv: Path, static: list[dict], vehicles: list, t_from: float, t_to: float
 ) -> list[dict]:
-    """Per vehicle, the true (Table 2) error between ``t_from`` and ``t_to`` [simulated s]."""
+    """Per vehicle, the true (Table 2) error between ``t_from`` and ``t_to`` [simulated s]:
+    statistics, and its series (10 Hz: simulated time, error, equilibrium north/east) for the
+    report's plots."""
     import numpy as np
 
     from gcs.experiments.hover import SimVehicle, traces_from_truth
@@ -327,18 +361,22 @@ def formation_errors(
     rows = []
     for tr, (cfg, _p, tgt, role) in zip(traces, vehicles, strict=True):
         t = np.asarray(tr.t)
+        eq = np.asarray(tr.eq).reshape(-1, 3)
+        e_all = np.linalg.norm(np.asarray(tr.pos).reshape(-1, 3) - eq, axis=1)
         sel = t >= t_from
-        e = (
-            np.linalg.norm(np.asarray(tr.pos)[sel] - np.asarray(tr.eq)[sel], axis=1)
-            if sel.any()
-            else np.zeros(0)
-        )
+        e = e_all[sel]
+        k = slice(None, None, 3)
         rows.append({
             "vehicle": cfg.name, "role": role, "target": tgt, "samples": int(e.size),
             "mean_error_m": float(e.mean()) if e.size else None,
             "std_m": float(e.std()) if e.size else None,
             "max_error_m": float(e.max()) if e.size else None,
             "crashed": tr.crashed,
+            "window_sim_s": [t_from, t_to],
+            "series": {"t_sim_s": np.round(t[k], 3).tolist(),
+                       "error_m": np.round(e_all[k], 4).tolist(),
+                       "eq_n_m": np.round(eq[k, 0], 3).tolist(),
+                       "eq_e_m": np.round(eq[k, 1], 3).tolist()},
         })  # fmt: skip
     return rows
 
@@ -350,7 +388,7 @@ def demo(
         help="No live view: a line per event (also when stdout is not a terminal).",
     ),
     duration: float = typer.Option(
-        40.0, "--duration", min=5.0, help="Flight time before landing [s]."
+        40.0, "--duration", min=5.0, help="Mission time from take-off to landing [s]."
     ),
     out: Path | None = typer.Option(None, "--out", help="Run folder (default runs/STAMP-demo)."),
     every: float = typer.Option(
@@ -363,12 +401,20 @@ def demo(
         help="MAVLink 2 signing on every link: a new key per vehicle in RUN/keys (0600) that "
         "the simulator, the onboard processes and the ground station sign with and require.",
     ),
+    board: str = typer.Option(
+        "mavlink",
+        "--board",
+        help="Flight board of every vehicle: mavlink (MAVLink 2 over UDP) or mikrokopter "
+        "(the simulated FlightCtrl and PX4Flow over their ptys, as on the paper's MAVs).",
+    ),
 ) -> None:
     """Simulate 3 vehicles in line: take off, the leader flies, the followers keep spacing."""
     from gcs.experiments.launch import Launch, free_port_block, run_dir_for
     from gcs.links.ground import GroundStation
     from gcs.runreport import load_run, write_report
 
+    if board not in ("mavlink", "mikrokopter"):
+        fail(f"--board: {board!r}: expected mavlink or mikrokopter", 2)
     run_dir = (out or run_dir_for("demo", Path("runs"))).resolve()
     if run_dir.is_dir() and any(run_dir.iterdir()):
         fail(f"{run_dir}: not empty (a run folder holds one run); choose a new --out", 2)
@@ -383,7 +429,7 @@ def demo(
         for k in range(len(NAMES)):
             store.generate(k + 1)
         keys = store.all()
-    spec = demo_spec(duration, port, run_dir, keys_dir)
+    spec = demo_spec(duration, port, run_dir, keys_dir, board)
     vehicles = demo_vehicles(duration, keys_dir)
     sysids = [c.sysid for c, *_ in vehicles]
     problems: list[str] = []
@@ -391,7 +437,7 @@ def demo(
     offsets: dict[int, float] = {}
     interrupted = False
     rejected: dict[int, int] = {}
-    t_land_sim = t_ready_sim = None
+    t_land_sim = t_ready_sim = t_takeoff_sim = None
     try:
         with GroundStation([f"udpin:127.0.0.1:{port}"], keys=keys) as gs:
             err_console.print(f"demo: starting gcs sim + 3 onboard processes in {run_dir}")
@@ -402,15 +448,21 @@ def demo(
                 t_ready_sim = run.sim_time()
                 err_console.print("demo: all processes up; taking off")
                 t0 = time.monotonic()
+                clock = MissionClock(run.truth_path, run.sim_time)
 
                 def alive() -> bool:
                     ok = run.sim is not None and run.sim.poll() is None
                     return ok and all(p.poll() is None for p in run.onboards.values())
 
+                def flying() -> bool:  # until DURATION of mission time (wall-bounded)
+                    wall_ok = time.monotonic() - t0 < duration + TAKEOFF_TIMEOUT_S
+                    return clock.now() < duration and wall_ok and alive()
+
                 if headless or not console.is_terminal:  # line per event, and per --every s
                     out = err_console if json_out else console
                     next_line, last = t0, {}
-                    while (tf := time.monotonic() - t0) < duration and alive():
+                    while flying():
+                        tf = clock.now()
                         for ev in _events(mon, vehicles, last, tf):
                             out.print(ev, highlight=False, soft_wrap=True)
                         if time.monotonic() >= next_line:
@@ -426,9 +478,9 @@ def demo(
 
                     with Live(view(0.0), console=console, refresh_per_second=4,
                               transient=False) as live:  # fmt: skip
-                        while (tf := time.monotonic() - t0) < duration and alive():
+                        while flying():
                             time.sleep(0.25)
-                            live.update(view(tf))
+                            live.update(view(clock.now()))
                 for name, p in run.onboards.items():
                     if p.poll() is not None:
                         problems.append(f"onboard {name} ended early (exit {p.returncode}; "
@@ -437,6 +489,7 @@ def demo(
                     problems.append(f"the simulator stopped early (log {run.sim.stderr_path})")
                 # land everything: the onboard computers descend on their own estimate
                 t_land_sim = run.sim_time()
+                t_takeoff_sim = clock.t0
                 res = gs.command(sysids, 21, [0, 0, 0, math.nan, math.nan, math.nan, math.nan],
                                  target_component=191, timeout_s=0.5, retries=5)  # fmt: skip
                 for s, r in res.items():
@@ -449,7 +502,7 @@ def demo(
                 ):
                     time.sleep(0.2)
                 if headless or not console.is_terminal:
-                    for line in _progress(gs, mon, vehicles, time.monotonic() - t0):
+                    for line in _progress(gs, mon, vehicles, clock.now()):
                         (err_console if json_out else console).print(line, highlight=False,
                                                                      soft_wrap=True)  # fmt: skip
                 offsets = mon.clock_offsets()
@@ -475,9 +528,8 @@ def demo(
         truth_csv = run_dir / "sim" / "truth.csv"
         static = spec.world.get("static_patterns", [])
         with contextlib.suppress(OSError, ValueError):
-            formation = formation_errors(
-                truth_csv, static, vehicles, t_ready_sim + SETTLE_S, t_land_sim
-            )
+            t_from = (t_takeoff_sim if t_takeoff_sim is not None else t_ready_sim) + SETTLE_S
+            formation = formation_errors(truth_csv, static, vehicles, t_from, t_land_sim)
     (run_dir / "formation.json").write_text(json.dumps(formation, indent=2) + "\n")
     rep = write_report(load_run(run_dir))
     result = {

@@ -14,12 +14,15 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Frame:
-    """One camera frame: ``gray`` HxW uint8, ``time_s`` capture time on the source's clock [s],
-    ``seq`` the source's frame counter (gaps are dropped frames)."""
+    """One camera frame: ``gray`` HxW uint8, ``time_s`` capture time on the onboard clock [s],
+    ``seq`` the source's frame counter (gaps are dropped frames), ``source_time_s`` the same
+    instant on the source's own clock where it has one (the simulated exposure time of
+    ``sim://``; None otherwise)."""
 
     gray: np.ndarray
     time_s: float
     seq: int
+    source_time_s: float | None = None
 
 
 @dataclass

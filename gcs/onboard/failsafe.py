@@ -124,17 +124,32 @@ class Failsafe:
         self.ground_events: list[tuple[float, str]] = []
         self._track_since = start_time_s
         self._low_since: float | None = None
+        self._commanded_land = False
 
     def force(self, t: float, mode: Mode, reason: str) -> None:
-        """Operator/ground command (e.g. land), logged like any transition."""
-        self._go(t, mode, reason)
+        """Operator/ground command (e.g. land): a transition like any other, logged as INFO
+        ``commanded …`` (it is no failsafe)."""
+        self._go(t, mode, reason, commanded=True)
 
-    def _go(self, t: float, new: Mode, reason: str) -> None:
+    def _go(self, t: float, new: Mode, reason: str, *, commanded: bool = False) -> None:
+        """Change mode.  Logged as WARNING when a failsafe acts (HOLD, LAND, STOPPED); as INFO
+        for the normal course (take-off done, tracking, coasting, a commanded mode, and the
+        touch-down that ends a commanded landing)."""
         if new == self.mode:
             return
         tr = Transition(t, self.mode, new, reason)
         self.transitions.append(tr)
-        (log.warning if new in LATCHED or new == Mode.HOLD else log.info)("failsafe %s", tr)
+        if commanded:
+            log.info("commanded %s", tr)
+        elif new == Mode.LANDED and self._commanded_land:
+            log.info("mode %s", tr)
+        elif new in LATCHED or new == Mode.HOLD:
+            log.warning("failsafe %s", tr)
+        else:
+            log.info("mode %s", tr)
+        self._commanded_land = (commanded and new == Mode.LAND) or (
+            self._commanded_land and new == Mode.LANDED
+        )
         if new == Mode.TRACK and self.mode in (Mode.TAKEOFF, Mode.HOLD):
             self._track_since = t
         self.mode = new

@@ -8,7 +8,13 @@
   it used (ATTITUDE, OPTICAL_FLOW, DISTANCE_SENSOR), each encoded by pymavlink.
 * :class:`ExperimentLog` — a columnar CSV, one row per control step, columns :data:`COLUMNS`
   (SI units, frames in the names: ``_cam`` camera optical, ``_o`` odometry frame O, ``_i`` IMU
-  frame I, ``truth_*`` world NED).  Ground truth columns are filled only from the simulator's
+  frame I, ``truth_*`` world NED).  ``t_s`` is the control step's time on the run's clock;
+  ``det_t_s``, ``tel_t_s``, ``flow_t_s`` the times (same clock) the step's camera frame was
+  captured (empty in a step without a frame), the board telemetry and the PX4Flow sample were
+  measured — earlier than ``t_s`` by their latency; ``det_src_t_s`` the frame's capture time on
+  the camera's own clock where it has one (the simulated exposure time of ``sim://``: it puts
+  the log on the simulator's time axis);
+  ``flow_dist_m`` the PX4Flow's sonar range.  Ground truth columns are filled only from the simulator's
   own stream and are never read by the estimator.  Empty cells are unknown values.
 """
 
@@ -27,6 +33,8 @@ COLUMNS: tuple[str, ...] = (
     "t_s",
     "mode",
     "n_det",
+    "det_t_s",
+    "det_src_t_s",
     "det_id",
     "det_x_cam_m",
     "det_y_cam_m",
@@ -49,13 +57,16 @@ COLUMNS: tuple[str, ...] = (
     "sp_pitch_rad",
     "sp_yaw_rate_rad_s",
     "sp_thrust",
+    "tel_t_s",
     "tel_roll_rad",
     "tel_pitch_rad",
     "tel_yaw_rad",
     "tel_alt_m",
+    "flow_t_s",
     "flow_vx_m_s",
     "flow_vy_m_s",
     "flow_quality",
+    "flow_dist_m",
     "truth_n_m",
     "truth_e_m",
     "truth_d_m",

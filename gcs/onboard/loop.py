@@ -235,6 +235,7 @@ class OnboardLoop:
         self._n_ground = 0
         self.steps = 0
         self.last_flow = None
+        self._frame_source_t: float | None = None  # the last frame's time on its source's clock
         self.stopped_reported = False
 
     # ------------------------------------------------------------------ inputs
@@ -441,6 +442,7 @@ class OnboardLoop:
         """Process one camera frame and run a control step."""
         t_in = time.perf_counter()
         dets = self.detector(frame.gray) if self.detector is not None else []
+        self._frame_source_t = frame.source_time_s
         return self._step(frame.time_s, dets, t_in)
 
     def on_detections(self, t_frame: float, dets: list[Detection]) -> StepInfo:
@@ -581,11 +583,11 @@ class OnboardLoop:
             on_ground = mode == Mode.TAKEOFF and self.level_trim_rad is None
             self.est.add_thrust(t, hover if on_ground else sp.thrust, hover)
         latency = time.perf_counter() - t_in
-        self._report(t, mode, dets, used, est, out, sp, tel)
+        self._report(t, mode, dets, used, est, out, sp, tel, t_frame)
         return StepInfo(t, mode, sp, dets, used, out, latency)
 
     # ------------------------------------------------------------------ outputs
-    def _report(self, t, mode, dets, used, est, out, sp, tel) -> None:
+    def _report(self, t, mode, dets, used, est, out, sp, tel, t_frame=None) -> None:
         r = self.relay
         if r is not None:
             for tr in self.fs.transitions[self._n_trans :]:
@@ -621,6 +623,8 @@ class OnboardLoop:
             "t_s": t,
             "mode": str(mode),
             "n_det": len(dets),
+            "det_t_s": t_frame,
+            "det_src_t_s": self._frame_source_t if t_frame is not None else None,
             "det_id": d0.pattern_id if d0 else None,
             "det_x_cam_m": d0.position_m[0] if d0 else None,
             "det_y_cam_m": d0.position_m[1] if d0 else None,
@@ -648,6 +652,7 @@ class OnboardLoop:
             )
         if tel is not None:
             row.update(
+                tel_t_s=tel.time_s,
                 tel_roll_rad=tel.roll_rad,
                 tel_pitch_rad=tel.pitch_rad,
                 tel_yaw_rad=tel.yaw_rad,
@@ -655,7 +660,8 @@ class OnboardLoop:
             )
         if self.last_flow is not None:
             f = self.last_flow
-            row.update(flow_vx_m_s=f.vx_m_s, flow_vy_m_s=f.vy_m_s, flow_quality=f.quality)
+            row.update(flow_t_s=f.time_s, flow_vx_m_s=f.vx_m_s, flow_vy_m_s=f.vy_m_s,
+                       flow_quality=f.quality, flow_dist_m=f.ground_distance_m)  # fmt: skip
         if self.truth_fn is not None:
             truth = self.truth_fn()
             if truth:

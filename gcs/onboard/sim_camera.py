@@ -128,7 +128,7 @@ class SimCameraSource:
         self._last_seq = seq
         t = t_sim + offset
         self.stats.add(t, gap)
-        return Frame(img, t, seq)
+        return Frame(img, t, seq, t_sim)
 
     def close(self) -> None:
         with contextlib.suppress(OSError):

@@ -41,7 +41,9 @@ def test_demo_headless(tmp_path):
         assert (out / f).exists(), f
     assert len(list(out.glob("*/*.tlog"))) == 3 and (out / "sim" / "truth.csv").exists()
     report = (out / "report.md").read_text()
-    assert "Formation: true error" in report and "Trajectories from truth" in report
+    assert report.splitlines()[2].startswith("**Mission accomplished**"), report[:500]
+    assert "## Measures" in report and "Trajectories from truth" in report
+    assert "(from the camera frames' simulated time stamps)" in report
     # followers kept their spacing on their cameras: true (Table 2) error within bounds
     form = {r["vehicle"]: r for r in doc["formation"]}
     for f in ("follower1", "follower2"):
@@ -52,7 +54,9 @@ def test_demo_headless(tmp_path):
     rows = {r["vehicle"]: r for r in doc["vehicles"]}
     for f in ("follower1", "follower2"):
         assert rows[f]["detection_rate"] > 0.6  # the pattern ahead seen (landing included)
-        assert rows[f]["dist_err_rms_m"] < 0.1  # camera distance vs truth (Fig. 19/21)
+        # camera vs true distance at each frame's capture time (Fig. 19/21): cm, not dm
+        assert rows[f]["dist_err_rms_m"] < 0.03
+        assert rows[f]["dist_target_m"] == pytest.approx(2.395, abs=1e-3)
     assert {o["final_mode"] for o in doc["onboard"]} == {"landed"}
     # signed end to end: every link signed with the vehicle's key, nothing dropped at the ground
     assert doc["signing"]["rejected"] == {"leader": 0, "follower1": 0, "follower2": 0}
@@ -78,3 +82,27 @@ def test_demo_headless(tmp_path):
     man = json.loads((out / "run.json").read_text())
     pids = [man["sim"]["process"]["pid"]] + [v["process"]["pid"] for v in man["vehicles"]]
     assert all(not live_group_members(pid) for pid in pids)
+
+
+@pytest.mark.timeout(240)
+def test_demo_headless_on_the_mikrokopter_board(tmp_path):
+    """The paper's hardware path: every vehicle on the simulated FlightCtrl + PX4Flow ptys."""
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-m", "gcs.cli.main", "demo", "--headless", "--board", "mikrokopter",
+         "--duration", "8", "--every", "2", "--out", str(out), "--json"],
+        capture_output=True, text=True, timeout=230, cwd=ROOT,
+        env={**os.environ, "GCS_KEYS_DIR": str(tmp_path / "keys"), "COLUMNS": "200"},
+    )  # fmt: skip
+    assert "Traceback" not in p.stderr, p.stderr[-3000:]
+    assert p.returncode == 0, p.stderr[-3000:]
+    doc = json.loads(p.stdout)
+    assert not doc["problems"] and {o["final_mode"] for o in doc["onboard"]} == {"landed"}
+    man = json.loads((out / "run.json").read_text())
+    assert man["spec"]["board"] == "mikrokopter"
+    for v in man["vehicles"]:  # each onboard opened its FlightCtrl pty
+        cfg = (out / v["name"] / "vehicle.toml").read_text()
+        assert 'protocol = "mikrokopter"' in cfg and "/dev/pts/" in cfg, cfg
+    rows = {r["vehicle"]: r for r in doc["vehicles"]}
+    assert all(rows[f]["detection_rate"] > 0.5 for f in ("follower1", "follower2"))
+    assert (out / "report.md").read_text().splitlines()[2].startswith("**")

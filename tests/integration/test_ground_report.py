@@ -121,3 +121,139 @@ def test_report_errors(tmp_path, gcs_cli):
     assert r.returncode == 2 and "no onboard experiment logs" in r.stderr
     r = gcs_cli("logs", "list", tmp_path / "nope")
     assert r.returncode == 2 and "no such folder" in r.stderr
+
+
+# --- the report on the launcher's layout: simulator truth, camera time stamps, mission time
+
+PROC_SCENARIO = """
+name = "line"
+[[vehicles]]
+config = "{cfg}"
+sysid = 1
+name = "leader"
+target = "path:0,0,-1.5;3,0,-1.5@0.5"
+initial_position_m = [2.5, 0.0, 0.0]
+[[vehicles]]
+config = "{cfg}"
+sysid = 2
+name = "follower"
+target = "pattern:1@2.5,0,-0.25;moving"
+initial_position_m = [0.0, 0.0, 0.0]
+"""
+TAKEOFF_SIM_S = 101.0
+LATENCY_S = 0.15
+"""Frame capture to control step: the detection is logged this much after its frame."""
+
+
+def _leader_north(t_sim: float) -> float:
+    return 2.5 + max(0.0, t_sim - 103.0) * 1.0  # 1 m/s north after take-off and climb
+
+
+def _write_process_run(d: Path) -> None:
+    """Two onboard logs on their own clock (sim time = onboard + 100 s), the simulator's truth
+    log, a follower whose detections are logged LATENCY_S after their frames' capture."""
+    cfg = ROOT / "hil_configs" / "vehicles" / "mk1.toml"
+    (d / "scenario.toml").write_text(PROC_SCENARIO.format(cfg=cfg))
+    (d / "sim").mkdir()
+    lines = ["time_s,sysid,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,roll_rad,pitch_rad,"
+             "yaw_rad,armed,on_ground,crashed"]  # fmt: skip
+    for ts in np.arange(100.0, 110.0, 0.01):
+        air = ts >= TAKEOFF_SIM_S
+        down = -1.5 if air else 0.0
+        lines.append(
+            f"{ts:.2f},1,{_leader_north(ts):.4f},0.1,{down},0,0,0,0,0,0,1,{int(not air)},0"
+        )
+        lines.append(f"{ts:.2f},2,0.0,-0.1,{down},0,0,0,0,0,0,1,{int(not air)},0")
+    (d / "sim" / "truth.csv").write_text("\n".join(lines) + "\n")
+    rng = np.random.default_rng(1)
+    for name in ("leader", "follower"):
+        log = ExperimentLog(d / name / f"{name}-20250101-120000.csv")
+        for t in np.arange(0.0, 10.0, 1 / 30):
+            t_frame = t - LATENCY_S
+            row = {"t_s": t, "mode": "track", "n_det": 0, "err_x_i_m": 0.05,
+                   "flow_dist_m": 1.5 if t + 100 >= TAKEOFF_SIM_S else 0.0}  # fmt: skip
+            if t_frame >= 0:  # every step processes a frame
+                row.update(det_t_s=t_frame, det_src_t_s=t_frame + 100.0)
+            if name == "follower" and t_frame >= 0:
+                # camera 0.12 m ahead, 0.02 m below; the leader's ring 0.25 m up
+                ts = t_frame + 100.0
+                dist = math.hypot(_leader_north(ts) - 0.12, 0.2, 0.27) + rng.normal(0, 0.005)
+                row.update(n_det=1, det_id=1, det_x_cam_m=0.0, det_y_cam_m=0.0, det_z_cam_m=dist)
+            log.write(row)
+        log.close()
+
+
+@pytest.fixture
+def process_run(tmp_path):
+    _write_process_run(tmp_path)
+    return load_run(tmp_path)
+
+
+def test_camera_vs_truth_at_the_frames_capture_time(process_run):
+    run = process_run
+    fol = next(v for v in run.vehicles if v.name == "follower")
+    assert fol.offset_s == pytest.approx(100.0) and "camera" in fol.offset_source
+    d = relative_distances(run, fol)
+    ok = np.isfinite(d["truth"])
+    assert ok.sum() > 200
+    err = d["camera"][ok] - d["truth"][ok]
+    # at the capture time: only the 5 mm noise (at the row time the leader moved 0.15 m)
+    assert np.sqrt(np.mean(err**2)) < 0.01
+    assert d["target"] == pytest.approx(math.hypot(2.5 - 0.12, 0.27), abs=1e-9)  # 2.395 m
+
+
+def test_one_time_axis_from_take_off(process_run):
+    from gcs.runreport import mission_time
+
+    run = process_run
+    assert run.t0_sim == pytest.approx(TAKEOFF_SIM_S)
+    lead = next(v for v in run.vehicles if v.name == "leader")
+    t = mission_time(run, lead)
+    assert "camera" in lead.offset_source  # every frame's time stamp, detection or not
+    assert t[0] == pytest.approx(-1.0) and t[-1] == pytest.approx(10.0 - 1.0 - 1 / 30, abs=1e-4)
+
+
+def test_plots_take_their_scale_and_target_from_the_data(process_run):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from gcs.runreport import fig_distances, fig_errors, fig_trajectories
+
+    run = process_run
+    fig = fig_trajectories(run)
+    ax = fig.axes[0]
+    east = ax.get_xlim()
+    assert -0.5 < east[0] < -0.1 and 0.1 < east[1] < 0.5  # data within ±0.1 m: no ±8 m axis
+    north = ax.get_ylim()
+    assert -1.5 < north[0] < 0.0 and 9.5 < north[1] < 11.0  # follower at 0, leader to 9.5
+    labels = [ln.get_label() for ln in ax.get_lines()]
+    assert "leader target" in labels  # its path, put in the world at its start
+    path = next(ln for ln in ax.get_lines() if ln.get_label() == "leader target")
+    assert list(path.get_ydata()) == [2.5, 5.5]
+    fol = next(v for v in run.vehicles if v.name == "follower")
+    fig = fig_distances(run, [(fol, relative_distances(run, fol))])
+    ax = fig.axes[0]
+    by = {ln.get_label(): ln for ln in ax.get_lines()}
+    tgt = next(ln for lab, ln in by.items() if lab.startswith("target distance"))
+    assert list(tgt.get_ydata()) == pytest.approx([2.395, 2.395], abs=1e-3)
+    assert np.isfinite(by["true distance"].get_ydata()).sum() > 200
+    assert ax.get_xlabel() == "mission time [s]"
+    fig = fig_errors(run)
+    assert all(any(ln.get_label() == "target 0" for ln in a.get_lines()) for a in fig.axes)
+
+
+def test_report_markdown_says_the_outcome_first_and_defines_its_measures(process_run):
+    from gcs.runreport import GLOSSARY, write_report
+
+    res = write_report(process_run)
+    md = (process_run.path / "report.md").read_text().splitlines()
+    assert md[0].startswith("# Run report")
+    # no formation.json (no true errors) and the logs end in track: not "accomplished"
+    assert md[2].startswith("**Mission not accomplished**: follower ended in mode track")
+    assert md[2] == res["verdict"]
+    text = "\n".join(md)
+    assert "t = simulated time − 101.00 s" in text
+    assert "follower t = onboard time -1.00 s" in text
+    for name, _ in GLOSSARY:
+        assert text.count(f"- **{name}**:") == 1
+    assert "| follower | 300 |" in text and "| 2.40 |" in text  # target distance column

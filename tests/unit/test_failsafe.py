@@ -158,3 +158,23 @@ def test_odometry_targets_ignore_detections():
             inp(k * 0.1, needs_vision=False, since_detection_s=math.inf, fresh_detection=False)
         )
     assert m == Mode.TRACK
+
+
+def test_a_commanded_landing_is_logged_as_info_not_as_a_failsafe(caplog):
+    import logging
+
+    from gcs.config import FailsafeConfig
+    from gcs.onboard.failsafe import Failsafe, Mode
+
+    fs = Failsafe(FailsafeConfig(), start=Mode.TRACK)
+    with caplog.at_level(logging.INFO, logger="gcs.onboard.failsafe"):
+        fs.force(10.0, Mode.LAND, "land commanded by the ground")
+        fs._go(12.0, Mode.LANDED, "on the ground")
+        fs2 = Failsafe(FailsafeConfig(), start=Mode.TRACK)
+        fs2._go(3.0, Mode.LAND, "pattern not seen for 20 s")
+    levels = [(r.levelname, r.getMessage().split(":")[0]) for r in caplog.records]
+    assert levels == [
+        ("INFO", "commanded t=10.00s track -> land"),
+        ("INFO", "mode t=12.00s land -> landed"),
+        ("WARNING", "failsafe t=3.00s track -> land"),
+    ]
