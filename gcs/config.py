@@ -13,7 +13,6 @@ the file, the field path and what was expected, e.g.
 from __future__ import annotations
 
 import math
-import tomllib
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -26,6 +25,7 @@ from pydantic import (
     Field,
     ValidationError,
     ValidationInfo,
+    field_validator,
     model_validator,
 )
 
@@ -59,10 +59,70 @@ OutputPath = Annotated[Path, AfterValidator(_resolve_path)]
 
 Vec3 = tuple[float, float, float]
 Vec2 = tuple[float, float]
+BodyM = Annotated[float, Field(ge=-5.0, le=5.0)]
+"""A coordinate on the vehicle, body FRD [m]: within 5 m of its centre."""
+BodyVec3 = tuple[BodyM, BodyM, BodyM]
+
+
+# Physically sensible magnitudes by unit suffix of the field name (longest suffix first);
+# fields with tighter limits say so in their own Field(...).  A value outside is a typo or an
+# attack, never a flight: 10 km of GPS-less flight, a day of time, 1 km/s.
+_UNIT_RANGES: tuple[tuple[str, float, str], ...] = (
+    ("_per_rad", 1e6, ""),
+    ("_m_s2", 1e3, "m/s^2"),
+    ("_m_s", 1e3, "m/s"),
+    ("_1_m", 1e3, "1/m"),
+    ("_deg", 360.0, "deg"),
+    ("_rad", 10.0, "rad"),
+    ("_hz", 1e4, "Hz"),
+    ("_kg", 1e3, "kg"),
+    ("_m", 1e4, "m"),
+    ("_s", 1e5, "s"),
+    ("_n", 1e5, "N"),
+    ("_v", 1e3, "V"),
+)
+_DEFAULT_RANGE = 1e6
+
+
+def physical_bound(field_name: str) -> tuple[float, str]:
+    """(largest magnitude, unit) a float field named ``field_name`` may hold."""
+    for suffix, bound, unit in _UNIT_RANGES:
+        if field_name.endswith(suffix):
+            return bound, unit
+    return _DEFAULT_RANGE, ""
+
+
+def check_physical(value: Any, field_name: str) -> Any:
+    """``value`` unchanged if every float in it (a number, or nested tuples/lists of numbers)
+    is within :func:`physical_bound` of its field; ValueError naming the element if not.
+    (NaN and infinities are refused earlier: the models set ``allow_inf_nan=False``.)"""
+    bound, unit = physical_bound(field_name)
+
+    def walk(v: Any, where: str) -> None:
+        if isinstance(v, float) and not abs(v) <= bound:
+            at = f"{where} = " if where else ""
+            u = f" {unit}" if unit else ""
+            raise ValueError(f"{at}{v:g}{u} is not a physical value (|x| <= {bound:g}{u})")
+        if isinstance(v, (tuple, list)):
+            for i, x in enumerate(v):
+                walk(x, f"{where}[{i}]")
+
+    walk(value, "")
+    return value
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    """Base of every config model: unknown fields refused, values frozen, every float finite
+    and within the physical range of its unit (:func:`physical_bound`)."""
+
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False
+    )
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _physical(cls, value: Any, info: ValidationInfo) -> Any:
+        return check_physical(value, info.field_name or "")
 
 
 # --------------------------------------------------------------------------------------------
@@ -156,7 +216,7 @@ class CameraMount(_Model):
     start from the named facing, then rotate by the ZYX Euler angles in the body frame.
     """
 
-    position_m: Vec3 = Field((0.0, 0.0, 0.0), description="Camera centre in body FRD [m].")
+    position_m: BodyVec3 = Field((0.0, 0.0, 0.0), description="Camera centre in body FRD [m].")
     facing: Literal["forward", "backward", "left", "right", "down", "up"] = "forward"
     rotation_deg: Vec3 = Field(
         (0.0, 0.0, 0.0), description="Extra (roll, pitch, yaw) of the mount in body FRD [deg]."
@@ -188,7 +248,7 @@ class PatternConfig(_Model):
         None, gt=0, description="d_i [m]; default d_o * 50/122 (WhyCon)."
     )
     id: int | None = Field(None, ge=0, lt=71, description="ID code (0..70) or none.")
-    position_m: Vec3 = Field(
+    position_m: BodyVec3 = Field(
         (0.0, 0.0, -0.1), description="Pattern centre in body FRD [m] (default: on top)."
     )
     facing: Literal["forward", "backward", "left", "right", "down", "up"] = Field(
@@ -545,6 +605,8 @@ def _describe(err: dict[str, Any]) -> str:
         return "unknown field (check the spelling; see `gcs config show` of an example)"
     msg = str(err["msg"])
     msg = msg.removeprefix("Value error, ").removeprefix("Assertion failed, ")
+    if kind == "finite_number":
+        return f"{given!r} is not finite"
     if kind == "string_pattern_mismatch":
         return f"expected only letters, digits, '_', '.', '-' (no spaces), got {given!r}"
     if kind in {"literal_error", "enum"}:
@@ -564,17 +626,13 @@ def _problems(err: ValidationError, file: str, prefix: str = "") -> list[ConfigP
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file through the input gate (size, regular file, nesting): ConfigError if not."""
+    from gcs.inputs import InputError, load_toml
+
     try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError([ConfigProblem(str(path), "", "file not found")]) from None
-    except IsADirectoryError:
-        raise ConfigError([ConfigProblem(str(path), "", "is a directory, not a file")]) from None
-    except OSError as e:
-        raise ConfigError([ConfigProblem(str(path), "", f"cannot read: {e.strerror}")]) from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError([ConfigProblem(str(path), "", f"invalid TOML: {e}")]) from None
+        return load_toml(path, "config")
+    except InputError as e:
+        raise ConfigError([ConfigProblem(e.path, "", e.reason)]) from None
 
 
 def vehicle_from_dict(data: dict[str, Any], path: Path) -> VehicleConfig:
@@ -609,12 +667,27 @@ def _expect(data: dict[str, Any], path: Path, want: str) -> None:
         )
 
 
+def check_calibration(cfg: VehicleConfig) -> None:
+    """Load the camera calibration a vehicle names (through the input gate) and check it is a
+    plausible camera: ConfigError ``VEHICLE: camera.calibration: YAML: reason`` if not."""
+    from gcs.errors import DataError
+    from gcs.vision.camera import CameraModel
+
+    try:
+        CameraModel.load(cfg.camera.calibration)
+    except DataError as e:
+        where = str(cfg.source_file) if cfg.source_file is not None else "vehicle"
+        raise ConfigError([ConfigProblem(where, "camera.calibration", str(e))]) from None
+
+
 def load_vehicle(path: str | Path) -> VehicleConfig:
-    """Load and validate a vehicle TOML file."""
+    """Load and validate a vehicle TOML file and the camera calibration it names."""
     path = Path(path)
     data = _read_toml(path)
     _expect(data, path, "vehicle")
-    return vehicle_from_dict(data, path)
+    cfg = vehicle_from_dict(data, path)
+    check_calibration(cfg)
+    return cfg
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:
@@ -636,7 +709,7 @@ def load_scenario(path: str | Path) -> ScenarioConfig:
             continue
         vehicles.append(sv.model_copy(update={"vehicle": v}))
     if problems:
-        raise ConfigError(problems)
+        raise ConfigError(list(dict.fromkeys(problems)))  # a file named twice: said once
     cfg = cfg.model_copy(update={"vehicles": vehicles, "source_file": path})
     sysids = [v.sysid for v in cfg.resolved_vehicles]
     dup = sorted({i for i in sysids if sysids.count(i) > 1})
@@ -672,10 +745,13 @@ def load_any(path: str | Path) -> tuple[ConfigKind, Any]:
     kind = detect_kind(path)
     if kind == "camera":
         from gcs.errors import DataError
+        from gcs.inputs import InputError
         from gcs.vision.camera import CameraModel
 
         try:
             return kind, CameraModel.load(path)
+        except InputError as e:  # its path may carry :LINE:COLUMN
+            raise ConfigError([ConfigProblem(e.path, "", e.reason)]) from None
         except DataError as e:
             raise ConfigError([ConfigProblem(str(path), "", str(e).split(": ", 1)[-1])]) from None
     if kind == "scenario":

@@ -84,12 +84,22 @@ def upload(
     keys: Path | None = gc.KeysOpt,
     timeout: float = typer.Option(1.0, "--timeout", min=0.05, help="Per-step timeout [s]."),
     retries: int = gc.RetriesOpt,
+    allow_empty: bool = typer.Option(
+        False,
+        "--allow-empty",
+        help="Accept a file without mission items (the upload clears the vehicle's mission).",
+    ),
     json_out: bool = gc.JsonOpt,
 ) -> None:
-    """Upload a mission to one vehicle, several, or each vehicle named in a planner file."""
+    """Upload a mission to one vehicle, several, or each vehicle named in a planner file.
+
+    Every item must lie inside the workspace (local frames: |north|, |east|, |down| <= 10 km)
+    or on the globe; nothing is clamped.  A file without items is refused unless
+    ``--allow-empty``."""
     from gcs.links.missions import read_mission_file
 
-    missions = read_mission_file(file)  # malformed file: one clear line, exit 2
+    # malformed, empty or out-of-range file: one clear line, exit 2, before any link opens
+    missions = read_mission_file(file, allow_empty=allow_empty)
     per_vehicle = {m.sysid: m for m in missions if m.sysid is not None}
     anonymous = [m for m in missions if m.sysid is None]
     with gc.station(connect, keys) as gs:

@@ -287,15 +287,10 @@ def set_(
 
 
 def _read_file(path: Path) -> list[Any]:
+    from gcs.inputs import read_text
     from gcs.paramdefs import parse_param_file
 
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DataError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read: {e}") from None
-    rows = parse_param_file(text, str(path))
+    rows = parse_param_file(read_text(path, "params"), str(path))
     if not rows:
         raise DataError(f"{path}: no parameters in the file")
     return rows

@@ -16,7 +16,6 @@ picks the pty of a simulated vehicle from the file ``gcs sim --board mikrokopter
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -43,14 +42,14 @@ def _resolve_link(link: str | None, sim_file: Path | None, vehicle: str | None) 
         return link
     if sim_file is None:
         raise UsageError("give --link mikrokopter:PORT (or --sim-file FILE --vehicle NAME)")
+    from gcs.inputs import InputError, load_json
+
+    if not sim_file.exists():
+        raise UsageError(f"{sim_file}: file not found (is `gcs sim --board mikrokopter` running?)")
     try:
-        doc = json.loads(sim_file.read_text())
-    except FileNotFoundError:
-        raise UsageError(
-            f"{sim_file}: file not found (is `gcs sim --board mikrokopter` running?)"
-        ) from None
-    except (OSError, ValueError) as e:
-        raise UsageError(f"{sim_file}: not a simulator endpoint file ({e})") from None
+        doc = load_json(sim_file, "json")
+    except InputError as e:
+        raise UsageError(f"{e.path}: not a simulator endpoint file ({e.reason})") from None
     entries = _sim_entries(doc)
     if entries is None:
         raise UsageError(f"{sim_file}: not a simulator endpoint file (no vehicles listed)")

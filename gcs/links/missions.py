@@ -145,6 +145,58 @@ class Mission:
 
 
 # --------------------------------------------------------------------------------------------
+# limits every mission file keeps (WPL and planner JSON alike)
+
+WORKSPACE_M = 1e4
+"""Largest |north|, |east|, |down| of a local-frame item [m]: 10 km, the range configs accept
+for any length (gcs.config.physical_bound); a mission beyond it is a typo, not a flight."""
+MAX_ALT_M = 1e5
+"""Largest |altitude| of a global-frame item [m]."""
+MAX_ITEMS = 65535
+"""MISSION_COUNT is a uint16."""
+_LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 12, 20, 21})
+
+
+def check_item(where: str, it: MissionItem) -> MissionItem:
+    """``it`` unchanged if its position is finite, representable in MISSION_ITEM_INT and
+    inside the workspace (local frames) or the globe (global frames); DataError naming
+    ``where`` and the field otherwise.  Nothing is ever clamped."""
+    positional = it.frame in GLOBAL_FRAMES or it.frame in _LOCAL_FRAMES
+    for n, v in (("x", it.x), ("y", it.y), ("z", it.z)):
+        if not math.isfinite(v) and (positional or n != "z"):
+            raise DataError(f"{where}: {n} must be a finite number, got {v}")
+    for n, v in (("x", it.x), ("y", it.y)):
+        if abs(v * _xy_scale(it.frame)) >= 2**31:
+            raise DataError(f"{where}: {n} = {v:g} out of range for frame {it.frame}")
+    if it.frame in GLOBAL_FRAMES:
+        if abs(it.x) > 90:
+            raise DataError(f"{where}: latitude {it.x:g} outside -90..90")
+        if abs(it.y) > 180:
+            raise DataError(f"{where}: longitude {it.y:g} outside -180..180")
+        if abs(it.z) > MAX_ALT_M:
+            raise DataError(f"{where}: altitude {it.z:g} m outside ±{MAX_ALT_M:g} m")
+    elif it.frame in _LOCAL_FRAMES:
+        for n, v in (("x", it.x), ("y", it.y), ("z", it.z)):
+            if abs(v) > WORKSPACE_M:
+                raise DataError(
+                    f"{where}: {n} = {v:g} m outside the workspace (±{WORKSPACE_M:g} m)"
+                )
+    return it
+
+
+def check_mission(source: str, items: list[MissionItem], allow_empty: bool = False) -> None:
+    """DataError ``source: …`` for a mission without items (unless ``allow_empty``: an empty
+    upload clears the vehicle's mission) or with more than MISSION_COUNT can say."""
+    if not items and not allow_empty:
+        raise DataError(
+            f"{source}: the mission has no items (uploading it would clear the vehicle's "
+            "mission; use --allow-empty for that)"
+        )
+    if len(items) > MAX_ITEMS:
+        raise DataError(f"{source}: {len(items)} items, more than a mission can hold ({MAX_ITEMS})")
+
+
+# --------------------------------------------------------------------------------------------
 # WPL 110
 
 
@@ -237,29 +289,22 @@ def parse_wpl(text: str, source: str = "<mission>") -> list[MissionItem]:
         command = _int_field(where, "command", parts[3], 0, 65535)
         values = [_float_field(where, n, t) for n, t in zip(_WPL_NAMES, parts[4:11], strict=True)]
         autocontinue = _int_field(where, "autocontinue", parts[11], 0, 1)
-        for n, v in zip(("x", "y"), values[4:6], strict=True):
-            if math.isnan(v):
-                raise DataError(f"{where}: {n} must be a number, got nan")
-            if abs(v * _xy_scale(frame)) >= 2**31:
-                raise DataError(f"{where}: {n} = {v} out of range for frame {frame}")
-        if frame in GLOBAL_FRAMES:
-            if abs(values[4]) > 90:
-                raise DataError(f"{where}: latitude {values[4]} outside -90..90")
-            if abs(values[5]) > 180:
-                raise DataError(f"{where}: longitude {values[5]} outside -180..180")
         items.append(
-            MissionItem(
-                command=command,
-                frame=frame,
-                param1=values[0],
-                param2=values[1],
-                param3=values[2],
-                param4=values[3],
-                x=values[4],
-                y=values[5],
-                z=values[6],
-                current=bool(current),
-                autocontinue=bool(autocontinue),
+            check_item(
+                where,
+                MissionItem(
+                    command=command,
+                    frame=frame,
+                    param1=values[0],
+                    param2=values[1],
+                    param3=values[2],
+                    param4=values[3],
+                    x=values[4],
+                    y=values[5],
+                    z=values[6],
+                    current=bool(current),
+                    autocontinue=bool(autocontinue),
+                ),
             )
         )
     return items
@@ -285,7 +330,10 @@ def _waypoint_item(where: str, wp: Any, frame: int) -> MissionItem:
     """A planner waypoint → NAV_WAYPOINT (or the command named in ``command``)."""
     if isinstance(wp, (list, tuple)):
         n, e, d = _vec(where, wp, 3)
-        return MissionItem(command=CMD_NAV_WAYPOINT, frame=frame, param4=math.nan, x=n, y=e, z=d)
+        return check_item(
+            where,
+            MissionItem(command=CMD_NAV_WAYPOINT, frame=frame, param4=math.nan, x=n, y=e, z=d),
+        )
     if not isinstance(wp, Mapping):
         raise DataError(f"{where}: expected a waypoint object or [n, e, d], got {wp!r}")
     pos = next((wp[k] for k in ("position_m", "ned_m", "position") if k in wp), None)
@@ -311,8 +359,11 @@ def _waypoint_item(where: str, wp: Any, frame: int) -> MissionItem:
     radius = _num(f"{where}.acceptance_radius_m", wp.get("acceptance_radius_m", 0.0))
     yaw = wp.get("yaw_deg")
     yaw_v = math.nan if yaw is None else _num(f"{where}.yaw_deg", yaw)
-    return MissionItem(
-        command=command, frame=frame, param1=hold, param2=radius, param4=yaw_v, x=n, y=e, z=d
+    return check_item(
+        where,
+        MissionItem(
+            command=command, frame=frame, param1=hold, param2=radius, param4=yaw_v, x=n, y=e, z=d
+        ),
     )
 
 
@@ -389,7 +440,7 @@ def _raw_item(where: str, r: Any) -> MissionItem:
     kw["frame"] = _frame_of(f"{where}.frame", r.get("frame"))
     kw["current"] = bool(r.get("current", False))
     kw["autocontinue"] = bool(r.get("autocontinue", True))
-    return MissionItem(**kw)
+    return check_item(where, MissionItem(**kw))
 
 
 def parse_plan_json(text: str, source: str = "<plan>") -> list[Mission]:
@@ -405,10 +456,9 @@ def parse_plan_json(text: str, source: str = "<plan>") -> list[Mission]:
 
     ``yaw_deg`` missing → NaN (MAVLink: keep the current heading).
     """
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise DataError(f"{source}:{e.lineno}: invalid JSON: {e.msg}") from None
+    from gcs.inputs import parse_json
+
+    doc = parse_json(text, source)  # nesting limit; DataError FILE:LINE:COL: invalid JSON
     frame = FRAME_LOCAL_NED
     if isinstance(doc, Mapping):
         frame = _frame_of(f"{source}: frame", doc.get("frame"))
@@ -456,23 +506,24 @@ def format_plan_json(missions: Iterable[Mission]) -> str:
     return json.dumps(doc, indent=1) + "\n"
 
 
-def read_mission_file(path: str | Path) -> list[Mission]:
-    """Read a ``.waypoints``/``.txt`` WPL 110 file or a ``.json`` planner file.
+def read_mission_file(path: str | Path, *, allow_empty: bool = False) -> list[Mission]:
+    """Read a ``.waypoints``/``.txt`` WPL 110 file or a ``.json`` planner file through the
+    input gate (gcs.inputs: regular file, size limit, JSON nesting limit).
 
     The format is chosen by content (a WPL file starts with ``QGC WPL``), not by extension.
+    A mission without items is a DataError unless ``allow_empty`` (:func:`check_mission`).
     """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DataError(f"{path}: file not found") from None
-    except IsADirectoryError:
-        raise DataError(f"{path}: is a directory, not a mission file") from None
-    except UnicodeDecodeError:
-        raise DataError(f"{path}: not a text file (expected WPL 110 or JSON)") from None
-    except OSError as e:
-        raise DataError(f"{path}: cannot read: {e.strerror}") from None
+    from gcs.inputs import read_text
+
+    text = read_text(path, "mission")
     stripped = text.lstrip()
     if stripped.startswith(("{", "[")):
-        return parse_plan_json(text, str(path))
-    return [Mission(items=parse_wpl(text, str(path)))]
+        missions = parse_plan_json(text, str(path))
+    else:
+        missions = [Mission(items=parse_wpl(text, str(path)))]
+    if not missions and not allow_empty:
+        raise DataError(f"{path}: no missions in the file (use --allow-empty to clear)")
+    for m in missions:
+        who = f"{path}: vehicle {m.sysid}" if m.sysid is not None else str(path)
+        check_mission(who, m.items, allow_empty)
+    return missions

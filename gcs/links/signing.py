@@ -104,11 +104,11 @@ def write_key(path: str | Path, key: bytes, *, overwrite: bool = False) -> Path:
 def read_key(path: str | Path) -> bytes:
     """Read a key file (32 raw bytes or 64 hex digits); refuse one others can read."""
     path = Path(path)
+    from gcs.inputs import read_bytes
+
+    data = read_bytes(path, "key")  # a regular file of at most 4 KiB: InputError names it
     try:
         st = path.stat()
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(f"{path}: key file not found") from None
     except OSError as e:
         raise DataError(f"{path}: cannot read key: {e.strerror}") from None
     if stat.S_IMODE(st.st_mode) & 0o077:

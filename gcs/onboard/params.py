@@ -26,7 +26,9 @@ MAVLink (to the vehicle's system id, component 191 or 0), through
 
 Storage: ``<log_dir>/<vehicle name>.params`` (QGroundControl's tab-separated format,
 :func:`gcs.paramdefs.format_param_file`), next to the onboard logs, written atomically
-(temporary file in the same folder, fsync, ``os.replace``).  At start the stored values
+(gcs.storage.write_atomic: temporary file in the same folder, fsync, ``os.replace``); an
+unreadable file found at start is kept aside as ``<file>.corrupt-<UTC time>``, reported on
+stderr and in a STATUSTEXT, and only then replaced by the vehicle file's values.  At start the stored values
 override the vehicle TOML (the TOML is the default, as firmware defaults are): the effective
 configuration is :attr:`OnboardParams.config`.  Stored ``FOLL_*`` values are restored into
 the follow parameters only when the start target is not a ``pattern:`` target (an explicit
@@ -46,13 +48,10 @@ stored but applied only once the section is consistent again, so the one-by-one 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import math
-import os
 import struct
-import tempfile
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -170,6 +169,8 @@ class OnboardParams:
         self._peer_encoding: dict[tuple[int, int], Encoding] = {}
         self.restored: list[str] = []
         """Names whose stored value differed from the vehicle file at start."""
+        self.corrupt: str | None = None
+        """Why the stored file was unusable at start and where it was kept (None = fine)."""
 
     # ---- construction ----------------------------------------------------------------------
 
@@ -177,17 +178,34 @@ class OnboardParams:
     def open(cls, cfg: Any, targets: Any, log_dir: Path, **kw: Any) -> OnboardParams:
         """The store for ``cfg`` with its stored values (``<log_dir>/<name>.params``) loaded.
 
-        A missing file is normal (nothing stored yet); an unreadable or malformed one is logged
-        and ignored (the vehicle file's values are used) — a vehicle must still start.
+        Temporary files of interrupted writes are removed first.  A missing file is normal
+        (nothing stored yet).  A file that cannot be read or parsed is never silently
+        replaced: it is renamed to ``<file>.corrupt-<UTC time>`` (gcs.storage.quarantine),
+        reported on stderr and kept in :attr:`corrupt` (the process sends it as STATUSTEXT),
+        and only then are the vehicle file's values used — a vehicle must still start.
         """
-        store = cls(cfg, targets, param_file(log_dir, cfg.name), **kw)
-        if store.path is not None and store.path.exists():
-            from gcs.errors import DataError
+        from gcs.errors import DataError
+        from gcs.storage import clean_temps, quarantine
 
+        store = cls(cfg, targets, param_file(log_dir, cfg.name), **kw)
+        if store.path is None:
+            return store
+        for p in clean_temps(store.path):
+            log.info("%s: removed the temporary file of an interrupted write", p)
+        if store.path.exists():
             try:
                 store.restored = store.load()
-            except (OSError, DataError) as e:
-                log.warning("%s: ignored (%s); using the vehicle file's values", store.path, e)
+            except DataError as e:
+                store.values = dict(store.defaults)
+                kept = "left in place (not a regular file)"
+                if store.path.is_file():
+                    try:
+                        kept = f"kept as {quarantine(store.path).name}"
+                    except OSError as qe:
+                        kept = f"cannot be moved aside ({qe.strerror})"
+                store.corrupt = f"{e}; {kept}"
+                log.error("parameter store corrupt: %s; using the vehicle file's values",
+                          store.corrupt)  # fmt: skip
             if store.restored:
                 log.info("%s: stored values used for %s", store.path, ", ".join(store.restored))
         return store
@@ -306,26 +324,10 @@ class OnboardParams:
         """Write every value to the parameter file atomically; OSError if it cannot."""
         if self.path is None:
             raise OSError("no parameter file configured")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        from gcs.storage import write_atomic
+
         text = format_param_file(self.rows(), f"gcs onboard parameters of {self.base_cfg.name}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
-        with contextlib.suppress(OSError):  # the rename itself durable
-            dfd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        return self.path
+        return write_atomic(self.path, text)
 
     def load(self) -> list[str]:
         """Read the parameter file into the held values (applied to a running loop); the
@@ -334,7 +336,9 @@ class OnboardParams:
         from gcs.onboard.targets import PatternHold
 
         assert self.path is not None
-        rows = parse_param_file(self.path.read_text(), str(self.path))
+        from gcs.inputs import read_text
+
+        rows = parse_param_file(read_text(self.path, "params"), str(self.path))
         keep_follow = isinstance(getattr(self.targets, "target", None), PatternHold)
         changed = []
         for r in rows:

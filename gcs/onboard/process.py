@@ -391,6 +391,8 @@ def run_onboard(
             on_key=getattr(board, "set_signing_key", None),
         )
         opened.append(relay)
+        if params.corrupt:
+            relay.statustext("params: stored file corrupt, kept aside; defaults", 3)
         truth_fn = getattr(camera, "truth_row", None)
 
         def target_id() -> int | None:

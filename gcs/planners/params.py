@@ -9,7 +9,17 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from gcs.config import check_physical
 
 Vec3 = tuple[float, float, float]
 Vec2 = tuple[float, float]
@@ -17,7 +27,14 @@ Facing = Literal["forward", "backward", "left", "right", "down", "up"]
 
 
 class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Every float finite and within the physical range of its unit (gcs.config)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _physical(cls, value: Any, info: ValidationInfo) -> Any:
+        return check_physical(value, info.field_name or "")
 
 
 class LocalizationParams(_M):
@@ -210,5 +227,7 @@ def validate_params(name: str, params: dict[str, Any]) -> _M | None:
         for err in e.errors():
             loc = ".".join(str(x) for x in err["loc"])
             msg = str(err["msg"]).removeprefix("Value error, ")
+            if err["type"] == "finite_number":
+                msg = f"{err.get('input')!r} is not finite"
             lines.append(f"params.{loc}: {msg}" if loc else f"params: {msg}")
         raise ValueError("; ".join(lines)) from None

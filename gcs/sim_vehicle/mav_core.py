@@ -146,6 +146,8 @@ class VehicleCore:
             default_params(opts.sysid, hover, opts.setpoint_timeout_s), opts.param_file
         )
         self.ap = SimAutopilot(world, index, self.params, opts)
+        if self.params.corrupt:
+            self.ap.status_texts.append((3, "params: stored file corrupt, kept aside; defaults"))
         self.out = _Out()
         # signing timestamps follow the real clock (a peer refuses a new stream more than a
         # minute behind its own), not the simulated one, which slips under load

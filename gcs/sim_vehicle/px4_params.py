@@ -4,16 +4,16 @@ and the JSON store.  The protocol is :mod:`gcs.sim_vehicle.mav_params`."""
 
 from __future__ import annotations
 
-import contextlib
 import json
+import logging
 import math
-import os
 import struct
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mv
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     pass
@@ -80,45 +80,60 @@ def decode_param(raw: float, ptype: int, bytewise: bool | None = None) -> float 
 
 
 class ParamStore:
-    """Parameters of one vehicle, persisted as JSON (written atomically: temp file + rename)."""
+    """Parameters of one vehicle, persisted as JSON (gcs.storage: atomic writes, leftovers
+    cleaned, a corrupt store kept aside)."""
 
     def __init__(self, defaults: dict, path: Path | None) -> None:
         self.defaults = dict(defaults)
         self.path = path
         self.values: dict[str, tuple[float | int, int]] = dict(defaults)
+        self.corrupt: str | None = None
+        """Why the stored file was unusable and where it was kept (None = fine)."""
         self.load()
 
     def names(self) -> list[str]:
         return sorted(self.values)
 
     def load(self) -> None:
-        if self.path is None or not self.path.exists():
+        """Read the stored values.  Temporary files of interrupted writes are removed; a file
+        that cannot be read or parsed is renamed to ``<file>.corrupt-<UTC time>``
+        (gcs.storage), reported on stderr and in :attr:`corrupt` (sent as STATUSTEXT), and
+        only then are the defaults used."""
+        from gcs.errors import DataError
+        from gcs.inputs import load_json
+        from gcs.storage import clean_temps, quarantine
+
+        if self.path is None:
+            return
+        clean_temps(self.path)
+        if not self.path.exists():
             return
         try:
-            data = json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            return  # a corrupt store is ignored (defaults stay); the next save rewrites it
-        for k, v in data.items() if isinstance(data, dict) else ():
+            data = load_json(self.path, "params")
+            if not isinstance(data, dict):
+                raise DataError(f"{self.path}: expected a JSON object of parameter values")
+        except DataError as e:
+            kept = "left in place (not a regular file)"
+            if self.path.is_file():
+                try:
+                    kept = f"kept as {quarantine(self.path).name}"
+                except OSError as qe:
+                    kept = f"cannot be moved aside ({qe.strerror})"
+            self.corrupt = f"{e}; {kept}"
+            log.error("parameter store corrupt: %s; using the defaults", self.corrupt)
+            return
+        for k, v in data.items():
             if k in self.values and isinstance(v, (int, float)):
                 ptype = self.values[k][1]
                 self.values[k] = (int(v) if ptype in _INT_TYPES else float(v), ptype)
 
     def save(self) -> None:
+        from gcs.storage import write_atomic
+
         if self.path is None:
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         data = {k: v for k, (v, _) in sorted(self.values.items())}
-        fd, tmp = tempfile.mkstemp(prefix=self.path.name, suffix=".tmp", dir=self.path.parent)
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(data, f, indent=1)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        write_atomic(self.path, json.dumps(data, indent=1))
 
     def reset(self) -> None:
         self.values = dict(self.defaults)

@@ -23,6 +23,46 @@ from gcs.errors import DataError
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
 
 
+MAX_IMAGE_SIDE = 16384
+"""Largest image width or height a calibration may give [px]."""
+MAX_RADIAL = 1000.0
+"""Largest |k1|, |k2|, |k3| accepted (fits of real lenses stay within a few units)."""
+MAX_TANGENTIAL = 1.0
+"""Largest |p1|, |p2| accepted (real lenses: below 0.01)."""
+
+
+def _check_intrinsics(K: np.ndarray, dist: np.ndarray, width: int, height: int) -> None:
+    """ValueError naming the field when K or the distortion is not a plausible camera.
+
+    Focal lengths: a horizontal/vertical field of view between 0.5 deg and 179 deg (f between
+    size / (2 tan 89.5 deg) and size / (2 tan 0.25 deg)); principal point within half an image
+    of the image; K's last row (0, 0, 1); radial |k| <= MAX_RADIAL, tangential |p| <=
+    MAX_TANGENTIAL; every number finite."""
+    if not np.all(np.isfinite(K)):
+        raise ValueError("camera_matrix: every entry must be finite")
+    if not np.all(np.isfinite(dist)):
+        raise ValueError("distortion_coefficients: every entry must be finite")
+    if not np.allclose(K[2], (0.0, 0.0, 1.0)):
+        raise ValueError(f"camera_matrix: last row must be 0 0 1, got {K[2].tolist()}")
+    for name, f, size in (("fx", K[0, 0], width), ("fy", K[1, 1], height)):
+        lo, hi = size / (2 * np.tan(np.radians(89.5))), size / (2 * np.tan(np.radians(0.25)))
+        if not lo <= f <= hi:
+            raise ValueError(
+                f"camera_matrix: {name} = {f:g} px is implausible for a {size} px image "
+                f"(field of view 0.5..179 deg: {lo:.3g}..{hi:.4g} px)"
+            )
+    for name, c, size in (("cx", K[0, 2], width), ("cy", K[1, 2], height)):
+        if not -0.5 * size <= c <= 1.5 * size:
+            raise ValueError(f"camera_matrix: {name} = {c:g} px is far outside the image")
+    k = dist[[0, 1, 4]]
+    p = dist[[2, 3]]
+    if np.any(np.abs(k) > MAX_RADIAL) or np.any(np.abs(p) > MAX_TANGENTIAL):
+        raise ValueError(
+            f"distortion_coefficients: {dist.tolist()} out of range "
+            f"(|k1|, |k2|, |k3| <= {MAX_RADIAL:g}, |p1|, |p2| <= {MAX_TANGENTIAL:g})"
+        )
+
+
 @dataclass(frozen=True)
 class CameraModel:
     """Intrinsics K (3x3, px), distortion (k1, k2, p1, p2, k3) and image size (px)."""
@@ -40,10 +80,12 @@ class CameraModel:
         if dd.size not in (0, 4, 5):
             raise ValueError(f"plumb_bob needs 4 or 5 distortion coefficients, got {dd.size}")
         d[: dd.size] = dd
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"image size must be positive, got {self.width}x{self.height}")
-        if not (K[0, 0] > 0 and K[1, 1] > 0):
-            raise ValueError("camera_matrix: focal lengths fx, fy must be > 0")
+        if not (0 < self.width <= MAX_IMAGE_SIDE and 0 < self.height <= MAX_IMAGE_SIDE):
+            raise ValueError(
+                f"image_width/image_height: {self.width}x{self.height} px is not a camera image "
+                f"(1..{MAX_IMAGE_SIDE} px each)"
+            )
+        _check_intrinsics(K, d, self.width, self.height)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "dist", d)
 
@@ -60,16 +102,15 @@ class CameraModel:
     @classmethod
     def load(cls, path: str | Path) -> CameraModel:
         """Load a ROS camera_info YAML or an OpenCV FileStorage YAML; DataError names the file."""
+        from gcs.inputs import parse_yaml, read_text
+
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise DataError(f"{path}: cannot read camera calibration: {e.strerror}") from e
+        text = read_text(path, "camera")  # bounded, regular file: InputError names the file
         try:
             if text.lstrip().startswith("%YAML") or "!!opencv-matrix" in text:
                 cam = cls._load_opencv(path)
             else:
-                cam = cls._from_ros_dict(yaml.safe_load(text), str(path))
+                cam = cls._from_ros_dict(parse_yaml(text, path), str(path))
             cam.check_invertible(str(path))
             return cam
         except DataError:

@@ -54,7 +54,7 @@ def test_opencv_filestorage_yaml(tmp_path: Path):
             "distortion_model: equidistant\n",
             "distortion_model: expected plumb_bob",
         ),
-        ("[1, 2", "not a valid camera calibration"),
+        ("[1, 2", "invalid YAML"),
     ],
 )
 def test_bad_files_name_file_and_field(tmp_path: Path, text: str, needle: str):
@@ -63,7 +63,7 @@ def test_bad_files_name_file_and_field(tmp_path: Path, text: str, needle: str):
     with pytest.raises(DataError) as e:
         CameraModel.load(p)
     assert str(e.value).startswith(str(p)) and needle in str(e.value)
-    with pytest.raises(DataError, match="cannot read"):
+    with pytest.raises(DataError, match="file not found"):
         CameraModel.load(tmp_path / "missing.yaml")
 
 

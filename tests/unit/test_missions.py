@@ -14,6 +14,7 @@ from gcs.errors import DataError
 from gcs.links.ground import decode_param, encode_param, looks_bytewise
 from gcs.links.missions import (
     GLOBAL_FRAMES,
+    WORKSPACE_M,
     Mission,
     MissionItem,
     format_plan_json,
@@ -34,9 +35,10 @@ def items(draw):
     if frame in GLOBAL_FRAMES:
         x = draw(st.floats(-90, 90, allow_nan=False))
         y = draw(st.floats(-180, 180, allow_nan=False))
-    else:
-        x = draw(st.floats(-2e4, 2e4, allow_nan=False))
-        y = draw(st.floats(-2e4, 2e4, allow_nan=False))
+    else:  # inside the workspace (WORKSPACE_M); frame 2 (mission) holds raw values
+        x = draw(st.floats(-WORKSPACE_M, WORKSPACE_M, allow_nan=False))
+        y = draw(st.floats(-WORKSPACE_M, WORKSPACE_M, allow_nan=False))
+    z = draw(st.floats(-WORKSPACE_M, WORKSPACE_M, allow_nan=False, width=32))
     return MissionItem(
         command=draw(st.integers(0, 65535)),
         frame=frame,
@@ -46,7 +48,7 @@ def items(draw):
         param4=draw(st.one_of(finite, st.just(math.nan))),
         x=x,
         y=y,
-        z=draw(finite),
+        z=z,
         current=draw(st.booleans()),
         autocontinue=draw(st.booleans()),
     )
@@ -122,7 +124,7 @@ def test_arbitrary_text_never_crashes(text):
         ("hello\n", "not a QGC WPL 110 file"),
         ("QGC WPL 110\n0 1 0 16 0 0 0 0 91 8 10 1\n", "latitude"),
         ("QGC WPL 110\n0 1 0 16 0 0 0 0 47 8 10 2\n", "autocontinue"),
-        ("QGC WPL 110\n0 1 1 16 0 0 0 0 nan 0 0 1\n", "x must be a number"),
+        ("QGC WPL 110\n0 1 1 16 0 0 0 0 nan 0 0 1\n", "x must be a finite number"),
         ("QGC WPL 110\n0 1 1 16 0 0 0 0 inf 0 0 1\n", "must be finite"),
     ],
 )
@@ -184,7 +186,7 @@ def test_read_mission_file_errors(tmp_path):
         read_mission_file(tmp_path / "none.waypoints")
     bad = tmp_path / "b.bin"
     bad.write_bytes(b"\xff\xfe\x00")
-    with pytest.raises(DataError, match="not a text file"):
+    with pytest.raises(DataError, match="not UTF-8 text"):
         read_mission_file(bad)
 
 
