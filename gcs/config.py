@@ -667,26 +667,35 @@ def _expect(data: dict[str, Any], path: Path, want: str) -> None:
         )
 
 
-def check_calibration(cfg: VehicleConfig) -> None:
-    """Load the camera calibration a vehicle names (through the input gate) and check it is a
-    plausible camera: ConfigError ``VEHICLE: camera.calibration: YAML: reason`` if not."""
+def check_references(cfg: VehicleConfig) -> None:
+    """Read every file a vehicle names through the input gate and check it: the camera
+    calibration (a plausible camera, gcs.vision.camera) and the signing key when it exists
+    (gcs.links.signing).  ConfigError ``VEHICLE: FIELD: FILE: reason`` for the first bad one."""
     from gcs.errors import DataError
+    from gcs.links.signing import read_key
     from gcs.vision.camera import CameraModel
 
-    try:
-        CameraModel.load(cfg.camera.calibration)
-    except DataError as e:
-        where = str(cfg.source_file) if cfg.source_file is not None else "vehicle"
-        raise ConfigError([ConfigProblem(where, "camera.calibration", str(e))]) from None
+    where = str(cfg.source_file) if cfg.source_file is not None else "vehicle"
+    checks: list[tuple[str, Any]] = [
+        ("camera.calibration", lambda: CameraModel.load(cfg.camera.calibration))
+    ]
+    key = cfg.ground.signing_key
+    if key is not None and key.exists():
+        checks.append(("ground.signing_key", lambda: read_key(key)))
+    for field, check in checks:
+        try:
+            check()
+        except DataError as e:
+            raise ConfigError([ConfigProblem(where, field, str(e))]) from None
 
 
 def load_vehicle(path: str | Path) -> VehicleConfig:
-    """Load and validate a vehicle TOML file and the camera calibration it names."""
+    """Load and validate a vehicle TOML file and the files it names (check_references)."""
     path = Path(path)
     data = _read_toml(path)
     _expect(data, path, "vehicle")
     cfg = vehicle_from_dict(data, path)
-    check_calibration(cfg)
+    check_references(cfg)
     return cfg
 
 

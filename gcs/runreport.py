@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from gcs.errors import DataError
+from gcs.inputs import check_file, load_json
 
 _STAMP = re.compile(r"^(?P<name>.+)-(?P<stamp>\d{8}-\d{6})$")
 
@@ -190,8 +191,9 @@ def _add_sim_truth(run: Run) -> None:
     table: dict[int, dict[str, np.ndarray]] = {}
     if truth_csv.exists() and sysid:
         try:
+            check_file(truth_csv, "log")  # a regular file within the log limit
             table = _read_truth_csv(truth_csv)
-        except (OSError, ValueError):
+        except (OSError, ValueError, DataError):
             table = {}
     for v in run.vehicles:
         v.offset_s, v.offset_source = log_offset(run, v)
@@ -228,7 +230,6 @@ def log_offset(run: Run, v: VehicleLog) -> tuple[float | None, str]:
     instant on the onboard clock) — exact up to the camera link's fastest latency; else
     ``clock_offsets.json`` (name → offset, measured by ``gcs demo`` on the ground as messages
     arrive: late by the ground's own latency)."""
-    import json
 
     if v.has("det_src_t_s") and v.has("det_t_s"):
         d = v.col("det_src_t_s") - v.col("det_t_s")
@@ -237,9 +238,9 @@ def log_offset(run: Run, v: VehicleLog) -> tuple[float | None, str]:
             return float(np.median(d)), "the camera frames' simulated time stamps"
     off_json = run.path / "clock_offsets.json"
     try:
-        offsets = json.loads(off_json.read_text())
+        offsets = load_json(off_json, "json")
         return float(offsets[v.name]), "clock_offsets.json (measured on the ground)"
-    except (OSError, ValueError, KeyError, TypeError):
+    except (DataError, KeyError, TypeError, ValueError):
         return None, ""
 
 
@@ -400,11 +401,9 @@ def relative_distances(run: Run, v: VehicleLog) -> dict[str, Any] | None:
 
 def formation(run: Run) -> list[dict[str, Any]]:
     """The true errors ``gcs demo`` measured (``formation.json``), [] without it."""
-    import json
-
     try:
-        rows = json.loads((run.path / "formation.json").read_text())
-    except (OSError, ValueError):
+        rows = load_json(run.path / "formation.json", "json")
+    except DataError:
         return []
     return rows if isinstance(rows, list) else []
 
@@ -505,11 +504,9 @@ _TRANSITION = re.compile(r"^t=(?P<t>-?[\d.]+)s (?P<rest>.*)$")
 
 def events(run: Run) -> list[tuple[float, str, str]]:
     """(mission time [s], vehicle, event) of each onboard's mode changes (``run.json``)."""
-    import json
-
     try:
-        man = json.loads((run.path / "run.json").read_text())
-    except (OSError, ValueError):
+        man = load_json(run.path / "run.json", "json")
+    except DataError:
         return []
     by_name = {v.name: v for v in run.vehicles}
     out = []

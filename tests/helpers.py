@@ -36,7 +36,9 @@ def run_cli_inprocess(*argv: str) -> Result:
     code = 0
     with (
         mock.patch.object(sys, "argv", ["gcs", *argv]),
-        mock.patch.dict(os.environ, {"COLUMNS": "200", "NO_COLOR": "1", "TERM": "dumb"}),
+        mock.patch.dict(
+            os.environ, {"COLUMNS": "200", "NO_COLOR": "1", "TERM": "dumb", "GCS_NO_FAST_EXIT": "1"}
+        ),
         contextlib.redirect_stdout(out),
         contextlib.redirect_stderr(err),
     ):

@@ -165,6 +165,12 @@ def check_item(where: str, it: MissionItem) -> MissionItem:
     for n, v in (("x", it.x), ("y", it.y), ("z", it.z)):
         if not math.isfinite(v) and (positional or n != "z"):
             raise DataError(f"{where}: {n} must be a finite number, got {v}")
+    if it.frame in _LOCAL_FRAMES:
+        for n, v in (("x", it.x), ("y", it.y), ("z", it.z)):
+            if abs(v) > WORKSPACE_M:
+                raise DataError(
+                    f"{where}: {n} = {v:g} m outside the workspace (±{WORKSPACE_M:g} m)"
+                )
     for n, v in (("x", it.x), ("y", it.y)):
         if abs(v * _xy_scale(it.frame)) >= 2**31:
             raise DataError(f"{where}: {n} = {v:g} out of range for frame {it.frame}")
@@ -175,12 +181,6 @@ def check_item(where: str, it: MissionItem) -> MissionItem:
             raise DataError(f"{where}: longitude {it.y:g} outside -180..180")
         if abs(it.z) > MAX_ALT_M:
             raise DataError(f"{where}: altitude {it.z:g} m outside ±{MAX_ALT_M:g} m")
-    elif it.frame in _LOCAL_FRAMES:
-        for n, v in (("x", it.x), ("y", it.y), ("z", it.z)):
-            if abs(v) > WORKSPACE_M:
-                raise DataError(
-                    f"{where}: {n} = {v:g} m outside the workspace (±{WORKSPACE_M:g} m)"
-                )
     return it
 
 

@@ -164,6 +164,8 @@ class FileSource:
     def _next_image(self) -> np.ndarray | None:
         import cv2
 
+        from gcs.vision.frames import decode_image
+
         if self._files is not None:
             while True:
                 if self._index >= len(self._files):
@@ -171,10 +173,10 @@ class FileSource:
                         return None
                     self._index = 0
                 p = self._files[self._index]
-                img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-                if img is not None:
-                    return img
-                log.warning("%s: %s is not an image; skipped", self.url, p.name)
+                try:
+                    return decode_image(p)  # the input gate: regular file, size, header
+                except DataError as e:
+                    log.warning("%s: %s; skipped", self.url, e)
                 self.stats.dropped += 1  # its time slot stays empty (a dropped frame)
                 self._index += 1
         assert self.cap is not None

@@ -119,7 +119,10 @@ class ExperimentLog:
 
 def read_experiment_log(path: str | Path) -> dict[str, list[float]]:
     """Read an experiment CSV into columns of floats (NaN for empty; ``mode`` kept as text)."""
+    from gcs.inputs import check_file
+
     path = Path(path)
+    check_file(path, "log")  # a regular file within the log size limit: InputError names it
     try:
         with path.open(newline="") as f:
             rows = list(csv.reader(f))

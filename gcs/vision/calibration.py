@@ -71,12 +71,9 @@ def expand_images(paths: Sequence[str | Path]) -> list[Path]:
 
 def read_gray(path: Path) -> np.ndarray:
     """Read an image as 8-bit grey; DataError naming the file if it cannot be read."""
-    if not path.exists():
-        raise DataError(f"{path}: no such file")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise DataError(f"{path}: not an image (cannot decode)")
-    return img
+    from gcs.vision.frames import decode_image
+
+    return decode_image(path, cv2.IMREAD_GRAYSCALE)
 
 
 def board_points(board: tuple[int, int], square_m: float) -> np.ndarray:

@@ -54,17 +54,54 @@ def to_gray(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+MAX_IMAGE_PIXELS = 16384 * 16384
+"""Largest image (width x height) decoded [px]: a header claiming more is refused before
+OpenCV allocates it."""
+
+
+def image_header_problem(data: bytes) -> str | None:
+    """Why the encoded image ``data`` must not be decoded (its header claims more than
+    MAX_IMAGE_PIXELS), or None.  Formats Pillow cannot identify are left to OpenCV."""
+    import io
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            w, h = im.size
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        return None
+    except Image.DecompressionBombError:
+        return "image header claims a decompression bomb"
+    if w * h > MAX_IMAGE_PIXELS:
+        return f"{w}x{h} px image, larger than {MAX_IMAGE_PIXELS} px"
+    return None
+
+
+def decode_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """Read and decode one image file through the input gate (regular file, size limit,
+    header size check); DataError ``FILE: reason`` if it cannot be read or decoded."""
+    from gcs.errors import DataError
+    from gcs.inputs import read_bytes
+
+    data = read_bytes(path, "image")
+    why = image_header_problem(data)
+    if why is not None:
+        raise DataError(f"{path}: {why}")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+    if img is None:
+        raise DataError(f"{path}: not an image (cannot decode)")
+    return img
+
+
 def read_image(path: Path) -> Frame | BadInput:
     """One image file."""
-    if not path.exists():
-        return BadInput(str(path), 0, f"{path}: no such file")
+    from gcs.errors import DataError
+
     try:
-        data = np.fromfile(str(path), dtype=np.uint8)
-    except OSError as e:
-        return BadInput(str(path), 0, f"{path}: cannot read: {e.strerror or e}")
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if img is None:
-        return BadInput(str(path), 0, f"{path}: not an image (cannot decode)")
+        img = decode_image(path)
+    except DataError as e:
+        return BadInput(str(path), 0, str(e))
     return Frame(str(path), 0, to_gray(img))
 
 
@@ -122,8 +159,12 @@ def iter_frames(paths: Iterable[str | Path]) -> Iterator[Frame | BadInput]:
         if isinstance(item, BadInput):
             yield item
         elif item.suffix.lower() in VIDEO_SUFFIXES:
-            if not item.exists():
-                yield BadInput(str(item), 0, f"{item}: no such file")
+            from gcs.inputs import InputError, check_file
+
+            try:
+                check_file(item, "video")
+            except InputError as e:
+                yield BadInput(str(item), 0, str(e))
             else:
                 yield from read_video(item)
         else:

@@ -93,7 +93,7 @@ def test_bad_inputs_named_and_tracker_recovers(frames, tmp_path):
     assert f"{bad}: not an image" in err
     assert f"{small}: image is 320x240" in err and "640x480" in err
     assert f"{empty}: folder contains no images" in err
-    assert f"{missing}: no such file" in err
+    assert f"{missing}: file not found" in err
     lines = [json.loads(x) for x in r.stdout.splitlines()]
     assert [Path(x["source"]).name for x in lines] == ["f0.png", "f1.png"]
     assert all(len(x["detections"]) == 1 for x in lines)

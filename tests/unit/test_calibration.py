@@ -89,7 +89,7 @@ def test_clear_errors(tmp_path, image_dir):
     bad.write_text("not an image")
     with pytest.raises(DataError, match=r"bad\.png: not an image"):
         calibrate_images([bad], BOARD, SQ)
-    with pytest.raises(DataError, match="no such file"):
+    with pytest.raises(DataError, match="file not found"):
         calibrate_images([tmp_path / "missing.png"], BOARD, SQ)
     with pytest.raises(DataError, match=r"only 1 of 2 images.*no corners in: .*blank.png"):
         calibrate_images([image_dir / "view00.png", image_dir / "blank.png"], BOARD, SQ)
