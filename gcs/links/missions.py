@@ -482,7 +482,7 @@ def parse_plan_json(text: str, source: str = "<plan>") -> list[Mission]:
             if len(missions) > 1 and any(m.sysid is None for m in missions):
                 raise DataError(f"{source}: vehicles: every entry needs a sysid")
             return missions
-    return [_mission_from(source + ":", doc, frame)]
+    return [_mission_from(f"{source}: $", doc, frame)]  # JSONPath root: FILE: $.waypoints[0]
 
 
 def format_plan_json(missions: Iterable[Mission]) -> str:

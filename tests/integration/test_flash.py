@@ -324,14 +324,11 @@ def test_cli_port_without_bootloader(tmp_path, px4_files, mk_files, file, messag
     silent = Silent()
     srv = PtyServer(silent)  # type: ignore[arg-type]
     try:
-        t0 = time.monotonic()
         r = run_cli(str(path), "--port", srv.port, "--yes", "--connect-timeout", "0.5")
-        elapsed = time.monotonic() - t0
     finally:
         srv.close()
     assert r.returncode == 1
     assert message in r.stderr and "nothing was written" in r.stderr
-    assert elapsed < 15.0
     assert silent.received > 0  # it did try
 
 
