@@ -14,7 +14,7 @@ through this module:
 
 Every refusal is an :class:`InputError` (a :class:`gcs.errors.DataError`, exit code 2) whose
 text is one line, ``FILE: reason``, e.g. ``/dev/zero: not a regular file (a character
-device)`` or ``big.toml: 2000000 bytes or more, larger than the 1 MiB limit for a config``.
+device)`` or ``big.toml: 2000000 bytes, larger than the 1 MiB limit for config files``.
 Files that are streamed rather than loaded (videos, flight logs read row by row) go through
 :func:`check_file` (regular file, size limit) before the streaming reader opens them.
 """
@@ -94,7 +94,7 @@ def _too_big(path: str | Path, size: int, kind: str, at_least: bool = False) -> 
     return InputError(
         path,
         f"{size} bytes{' or more' if at_least else ''}, larger than the {_human(lim)} limit "
-        f"for a {kind} file",
+        f"for {kind} files",
     )
 
 

@@ -110,6 +110,10 @@ def _detect_image(p: Path) -> list[str]:
     return ["detect", "--camera", str(SIDE / GOOD_CAM), "--outer-diameter", "0.18", str(p)]
 
 
+def _calibrate(p: Path) -> list[str]:
+    return ["camera", "calibrate", str(p), "--square", "0.025", "-o", str(SIDE / "out.yaml")]
+
+
 def _detect_camera(p: Path) -> list[str]:
     return ["detect", "--camera", str(p), "--outer-diameter", "0.18", str(SIDE / GOOD_IMG)]
 
@@ -283,8 +287,8 @@ CASES: list[tuple[str, Callable[[Path], Path], Callable[[Path], list[str]], str]
         "not UTF-8",
     ),
     # images
-    ("image-too-big", sparse("image", ".png"), _detect_image, "limit"),
-    ("image-dev-zero", dev_zero, _detect_image, "not a regular file"),
+    ("image-too-big", sparse("image", ".png"), _calibrate, "limit"),
+    ("image-dev-zero", dev_zero, _calibrate, "not a regular file"),
     ("image-syntax", text("x.png", "not a png"), _detect_image, "not an image"),
     # experiment logs
     ("log-dev-zero", dev_zero, SYSID, "not a regular file"),

@@ -109,7 +109,7 @@ def test_corrupt_sim_store_is_kept_aside_and_sent_as_statustext(tmp_path, caplog
     store.write_text('{"MPC_XY_VEL_MAX": 3.0,')  # truncated JSON
     w = World.simple(1)
     sent: list[bytes] = []
-    with caplog.at_level(logging.ERROR, logger="gcs.sim_vehicle.mavlink_vehicle"):
+    with caplog.at_level(logging.ERROR, logger="gcs.sim_vehicle.px4_params"):
         v = MavlinkVehicle(
             w, 0, VehicleOptions(sysid=1, param_file=store), lambda d, a: sent.append(d),
             [("127.0.0.1", 14550)],
