@@ -11,7 +11,6 @@ vehicle); a command that takes RUN accepts its path, its name under the runs fol
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -57,10 +56,14 @@ def _info(root: Path, p: Path) -> dict[str, Any]:
 
 
 def _manifest(p: Path) -> dict[str, Any]:
+    from gcs.errors import DataError
+    from gcs.inputs import load_json
+
     try:
-        return json.loads((p / "run.json").read_text())
-    except (OSError, ValueError):
+        doc = load_json(p / "run.json", "json")
+    except DataError:
         return {}
+    return doc if isinstance(doc, dict) else {}
 
 
 def _resolve(run: str, runs: Path) -> Path:
