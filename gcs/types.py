@@ -23,8 +23,15 @@ class Detection:
     roundness: |rho_out| of eq. (1) (0 for a perfect circle).
     bw_ratio: measured inner-white / outer-black area ratio.
     quality: 0..1, higher is better (final test (5) margin, edge contrast, size).
-    pattern_id: decoded ID, or None for a plain ring / unreadable code.
-    angle_rad: in-plane rotation of the ID code (only when pattern_id is not None).
+    pattern_id: the pattern's identity, or None for a plain ring / a code not read yet: confirmed
+        by this frame's code read, or kept by tracking from earlier reads (position gating) when
+        this frame's read failed or was skipped (:mod:`gcs.vision.ids`).
+    angle_rad: in-plane rotation of the ID code (when this frame read it).
+    occluded_fraction: share of the outer boundary hidden, merged with another blob or otherwise
+        without support in the fit (0..1).
+    position_cov: 3x3 covariance of ``position_m`` [m^2] (camera optical frame), None if unknown;
+        it grows with ``occluded_fraction``.
+    id_read: True when this frame's own code read gave ``pattern_id``.
     """
 
     position_m: tuple[float, float, float]
@@ -36,6 +43,9 @@ class Detection:
     quality: float
     pattern_id: int | None = None
     angle_rad: float | None = None
+    occluded_fraction: float = 0.0
+    position_cov: tuple[tuple[float, float, float], ...] | None = None
+    id_read: bool = False
 
     @property
     def distance_m(self) -> float:

@@ -437,3 +437,126 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
             name = f"accuracy-{pid_mode}-{lo:g}-{hi:g}m"
             results.append(tally.stats(name, "ring", "640x480", na))
     return results
+
+
+def degrade(img, blur_sigma: float, motion_px: float, noise: float, rng, angle: float = 0.0):
+    """A rendered frame as a real camera sees it: Gaussian blur ``blur_sigma`` [px], a linear
+    motion blur ``motion_px`` long at ``angle`` [rad], additive noise ``noise`` [grey levels]."""
+    import cv2
+    import numpy as np
+
+    f = img.astype(np.float32)
+    if blur_sigma > 0:
+        f = cv2.GaussianBlur(f, (0, 0), blur_sigma)
+    if motion_px > 0:
+        n = int(math.ceil(motion_px)) | 1
+        k = np.zeros((n * 4 + 1, n * 4 + 1), np.float32)
+        c = 2 * n
+        for s in np.linspace(-0.5, 0.5, 8 * n + 1):
+            x = c + s * motion_px * math.cos(angle)
+            y = c + s * motion_px * math.sin(angle)
+            x0, y0 = int(x), int(y)
+            fx, fy = x - x0, y - y0
+            k[y0, x0] += (1 - fx) * (1 - fy)
+            k[y0, x0 + 1] += fx * (1 - fy)
+            k[y0 + 1, x0] += (1 - fx) * fy
+            k[y0 + 1, x0 + 1] += fx * fy
+        f = cv2.filter2D(f, -1, k / k.sum(), borderType=cv2.BORDER_REPLICATE)
+    if noise > 0:
+        f = f + rng.normal(0.0, noise, f.shape).astype(np.float32)
+    return np.clip(np.round(f), 0, 255).astype(np.uint8)
+
+
+def _bench_camera():
+    """The 640x480 Caspa camera of the bench (hil_configs/cameras), k3 dropped when the renderer
+    cannot invert it."""
+    from pathlib import Path
+
+    from gcs.sim_vehicle.camera import undistortion_map
+    from gcs.vision.camera import CameraModel
+
+    f = Path(__file__).resolve().parents[2] / "hil_configs" / "cameras" / "caspa_640x480.yaml"
+    if f.exists():
+        cam = CameraModel.load(f)
+    else:
+        cam = CameraModel.ideal(640, 480, math.radians(74), (-0.3, 0.1, 0, 0, -0.014))
+    try:
+        undistortion_map(cam)
+    except ValueError:
+        d = cam.dist.copy()
+        d[4] = 0.0
+        cam = CameraModel(cam.width, cam.height, cam.K, d, cam.name + " (k3=0)")
+    return cam
+
+
+def run_ids(
+    distances=(1.5, 2.5, 3.0, 3.5, 4.0, 4.5),
+    blurs=((0.6, 0.0), (1.2, 0.0), (1.2, 3.0)),
+    noise: float = 5.0,
+    sequences: int = 6,
+    frames: int = 10,
+    seed: int = 2,
+) -> list[dict]:
+    """ID reads of a 0.18 m pattern at 640x480 over a grid of distance x (Gaussian blur, motion
+    blur): per cell ``sequences`` tracked sequences of ``frames`` frames (random ID, tilt <= 35
+    deg, roll, off-axis direction; the pattern drifts and turns slowly), noise ``noise``.
+    Counts per detection: ``single`` = the frame's own read gave the right ID (a fresh
+    detector per frame), ``tracked`` = the tracker's identity is the right one, and wrong IDs of
+    both (a wrong ID is never acceptable)."""
+    import numpy as np
+
+    from gcs.sim_vehicle.camera import PatternPose, RenderOptions, facing_rotation, render
+    from gcs.vision.detector import RingDetector
+    from gcs.vision.pattern import PatternGeometry
+
+    cam = _bench_camera()
+    geo = PatternGeometry(0.18)
+    rng = np.random.default_rng(seed)
+    out = []
+    sharp = RenderOptions(background=150, noise_std=0.0, blur_sigma=0.0)
+    for D in distances:
+        for sig, mot in blurs:
+            c = dict(det=0, single=0, tracked=0, wrong_single=0, wrong_tracked=0, frames=0)
+            for _ in range(sequences):
+                pid = int(rng.integers(0, 71))
+                trk = RingDetector(cam, geo)
+                one = RingDetector(cam, geo, warm_up=False)
+                u = rng.uniform(0.25, 0.75) * cam.width
+                v = rng.uniform(0.25, 0.75) * cam.height
+                ray = cam.pixel_rays(np.array([[u, v]]))[0]
+                tilt = rng.uniform(0, math.radians(35))
+                az = rng.uniform(0, 2 * math.pi)
+                roll0 = rng.uniform(0, 2 * math.pi)
+                ang = rng.uniform(0, math.pi)
+                for k in range(frames):
+                    t = ray * D + np.array([0.004 * k, 0.002 * k, 0.0])
+                    R = facing_rotation(roll0 + 0.02 * k, tilt, az)
+                    img = render(cam, [PatternPose(geo, pid, R, t)], sharp, rng=rng)
+                    img = degrade(img, sig, mot, noise, rng, ang)
+                    c["frames"] += 1
+                    dt = trk.detect(img)
+                    one.reset()
+                    ds = one.detect(img)
+                    if dt:
+                        c["det"] += 1
+                        c["tracked"] += dt[0].pattern_id == pid
+                        c["wrong_tracked"] += dt[0].pattern_id not in (None, pid)
+                    if ds:
+                        c["single"] += ds[0].pattern_id == pid
+                        c["wrong_single"] += ds[0].pattern_id not in (None, pid)
+            n = max(c["det"], 1)
+            out.append(
+                {
+                    "distance_m": D,
+                    "blur_sigma_px": sig,
+                    "motion_px": mot,
+                    "noise": noise,
+                    "frames": c["frames"],
+                    "detections": c["det"],
+                    "read_single": c["single"] / n,
+                    "read_tracked": c["tracked"] / n,
+                    "wrong_single": c["wrong_single"],
+                    "wrong_tracked": c["wrong_tracked"],
+                }
+            )
+    return out

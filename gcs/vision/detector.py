@@ -69,7 +69,7 @@ import numpy as np
 from gcs.types import Detection
 from gcs.vision import _kernels as kn
 from gcs.vision.camera import CameraModel
-from gcs.vision.ids import code_radii, decode_read
+from gcs.vision.ids import code_radii
 from gcs.vision.pattern import PatternGeometry
 
 
@@ -111,10 +111,24 @@ class DetectorParams:
     min_contrast: smallest white-mean minus black-mean [grey levels].
     edge_band: fraction of the half-height (half-width) whose rows (columns) give edge points.
     conic_iterations: Sampson re-weightings of the conic fit.
-    min_cell_px: smallest length of one code sector along the ring for reading an ID [px].
-    id_blur_factor: a code sector must also be at least this many times the measured edge blur
-        (PSF standard deviation) long.
-    id_margin: normalized distance from the mid grey below which a code sector is uncertain.
+    min_cell_px: smallest length of one code sector along the ring (at the code's mid radius,
+        on the ellipse's minor axis) for reading an ID [px]; the code annulus must also be at
+        least 0.8 px wide there (the code's physical limits, :mod:`gcs.vision.ids`).
+    id_llr: log-likelihood margin of the best code word over the second-best hypothesis (another
+        word or a plain ring) with which a single read is accepted, and with which a track's
+        accumulated evidence confirms its identity (:mod:`gcs.vision.ids`).
+    id_decay: a track's accumulated code evidence is multiplied by this before each new read.
+    id_reread: a track whose identity is confirmed with twice ``id_llr`` reads its code only
+        every ``id_reread``-th frame (tracked frames in between skip the read), so another
+        pattern that takes a tracked pattern's place keeps its identity for up to that many
+        frames.
+    id_s2_floor: floor of the code fit's residual variance (normalized grey levels^2).
+    outlier_sigma: outer edge points farther than this many robust sigmas from the fitted conic
+        are rejected (an occluder's or merged blob's boundary).
+    max_occluded: largest share of the outer boundary without support (hidden, merged or
+        rejected) a fix is reported with; beyond it the pattern is rejected.
+    occlusion_cov: the position covariance's standard deviations grow by a factor
+        1 + occlusion_cov * occ / (1 - occ) for the occluded share occ.
     extra_thresholds: after a whole-image scan found nothing, scans with that many more
         thresholds of the search sequence in the same frame (0: one per frame, as WhyCon).
     row_step: the whole-image search scans every row_step-th row (a pattern at least that many
@@ -149,9 +163,14 @@ class DetectorParams:
     min_contrast: float = 20.0
     edge_band: float = 0.75
     conic_iterations: int = 2
-    min_cell_px: float = 3.0
-    id_blur_factor: float = 4.5
-    id_margin: float = 0.2
+    min_cell_px: float = 1.5
+    id_llr: float = 12.0
+    id_decay: float = 0.9
+    id_reread: int = 4
+    id_s2_floor: float = 1e-4
+    outlier_sigma: float = 3.5
+    max_occluded: float = 0.4
+    occlusion_cov: float = 3.0
     extra_thresholds: int = 0
     read_ids: bool = True
     blur_correction: bool = True
@@ -195,14 +214,18 @@ _WARM = [False]
 
 
 def _warm_up() -> None:
-    """Run every kernel once on a drawn 96x96 ring (loads them from the on-disk cache)."""
+    """Run every path once on a drawn 96x96 ring (loads the kernels from the on-disk cache): the
+    full search, the tracked frames after it, and a frame that loses the pattern."""
     import cv2
 
     img = np.full((96, 96), 220, np.uint8)
     cv2.circle(img, (48, 48), 30, 20, -1, cv2.LINE_AA)
     cv2.circle(img, (48, 48), 12, 220, -1, cv2.LINE_AA)
     cam = CameraModel.ideal(96, 96, 1.0, (-0.1, 0.0, 0.0, 0.0, 0.0))
-    RingDetector(cam, PatternGeometry(0.18), warm_up=False).detect(img)
+    det = RingDetector(cam, PatternGeometry(0.18), warm_up=False)
+    for _ in range(3):
+        det.detect(img)
+    det.detect(np.full_like(img, 220))
 
 
 @dataclass
@@ -255,6 +278,13 @@ class RingDetector:
         self._mouts = np.zeros((cap, kn.N_MOUT))  # measure() output per pattern
         self._dv = np.zeros((cap, kn.N_DET))  # detection vectors
         self._tracks = np.zeros((cap, kn.N_TRACK), dtype=np.int64)  # T_* rows
+        self._lls = np.zeros((cap, kn.N_WORDS + 1))  # code log-likelihoods per measured row
+        self._reads = np.ones(cap, dtype=np.int64)  # per row: read its code (1) or skip (0)
+        self._ev = np.zeros((cap, kn.N_WORDS + 1))  # accumulated code evidence per track
+        self._ids = [-1] * cap  # confirmed identity per track (-1: none)
+        self._strong = [False] * cap  # identity confirmed with twice id_llr (reads skipped)
+        self._track_px = np.zeros((cap, 3))  # last pixel centre and major semi-axis per track
+        self._frame = 0
         self._n_tracks = 0
         self._res = np.zeros(2, dtype=np.int64)
         geo = geometry
@@ -269,11 +299,14 @@ class RingDetector:
         mp[kn.M_READ] = 1.0 if self.params.read_ids else 0.0
         mp[kn.M_MIN_CELL] = self.params.min_cell_px
         mp[kn.M_ID_CONTRAST] = max(40.0, self.params.min_contrast)
-        mp[kn.M_MARGIN] = self.params.id_margin
+        mp[kn.M_ID_LLR] = self.params.id_llr
+        mp[kn.M_S2_FLOOR] = self.params.id_s2_floor
+        mp[kn.M_OUTLIER] = self.params.outlier_sigma
+        mp[kn.M_MAX_OCC] = self.params.max_occluded
+        mp[kn.M_OCC_COV] = self.params.occlusion_cov
         mp[kn.M_CODE_MID] = geo.code_mid
         mp[kn.M_CODE_WIDTH] = geo.code_r1 - geo.code_r0
         mp[kn.M_BLURCORR] = 1.0 if self.params.blur_correction else 0.0
-        mp[kn.M_ID_BLUR] = self.params.id_blur_factor
         mp[kn.M_QXI] = self.params.xi
         mp[kn.M_TRACK_MARGIN] = self.params.track_margin
         self._mprm = mp
@@ -287,6 +320,8 @@ class RingDetector:
     def reset(self) -> None:
         """Forget tracks and the learned threshold (the next frame is a fresh search)."""
         self._n_tracks = 0
+        self._ids = [-1] * len(self._ids)
+        self._strong = [False] * len(self._ids)
         self._search_idx = 0
         self._search_thr = _SEQ[0]
         self._search_start = 0
@@ -323,6 +358,10 @@ class RingDetector:
         tracks = self._tracks
         want = out.shape[0] if self.max_patterns is None else self.max_patterns
         n = 0  # patterns found so far in this frame: out[0:n]
+        src: list[int] = []  # per row found by tracking: its track
+        reads = self._reads
+        reads.fill(1)
+        self._frame += 1
         # 1. tracked patterns: only the window around each last detection is loaded (= reset)
         #    and scanned, from the last centre with that pattern's threshold (one compiled call)
         for j in range(self._n_tracks):
@@ -330,14 +369,18 @@ class RingDetector:
                 break
             st.scans += 1
             st.thresholds.append(int(tracks[j, kn.T_THR]))
-            n += kn.track_window(
+            if kn.track_window(
                 flat, self._st, w, h, self._q, cnt, out, n, tracks[j], self._prm, reasons
-            )
+            ):
+                src.append(j)
+                reads[n] = self._read_track(j)
+                n += 1
         # 2. full search for (more) patterns at the search threshold: the whole frame is loaded
         #    (found patterns keep their labels, so the scan skips them) and, if there are any
         #    patterns then, all are measured in the same compiled call.  One threshold per
         #    frame: after a frame without any pattern the next frame tries the next threshold of
         #    the sequence (``extra_thresholds`` > 0 tries more within the frame).
+        n_tracked = n
         attempts = 0
         n_meas = -1  # not measured yet
         res = self._res
@@ -348,7 +391,7 @@ class RingDetector:
                 flat, self._st, w, h, self._q, cnt, out, n, want, self._search_start,
                 self._search_thr, self._prm, reasons, p.row_step, p.col_step, self._K,
                 self._dist, self._mprm, self._edge, self._edge_norm, self._mouts, self._dv,
-                tracks, res,
+                tracks, self._lls, reads, res,
             )  # fmt: skip
             n += int(res[0])
             attempts += 1
@@ -359,14 +402,10 @@ class RingDetector:
         if n and n_meas < 0:
             n_meas = kn.measure_all(
                 flat, self._st, self._q, w, h, out, n, self._K, self._dist, self._mprm,
-                self._edge, self._edge_norm, self._mouts, self._dv, tracks,
+                self._edge, self._edge_norm, self._mouts, self._dv, tracks, self._lls, reads,
             )  # fmt: skip
-        dets: list[Detection] = []
-        if n:
-            for v in self._dv[:n].tolist():
-                if v[kn.D_OK]:
-                    dets.append(_detection(v))
         n_meas = max(n_meas, 0)
+        dets = self._identify(n, n_tracked, src) if n else []
         if n_meas:
             thr = tracks[:n_meas, kn.T_THR].tolist()
             self._search_thr = round(sum(thr) / n_meas)
@@ -377,6 +416,93 @@ class RingDetector:
         st.touched = int(cnt[2])
         self.stats = st
         self.last_elapsed_ms = (time.perf_counter() - t0) * 1e3
+        return dets
+
+    def _read_track(self, j: int) -> int:
+        """1 if tracked pattern ``j`` reads its code this frame: always until its identity is
+        confirmed with twice ``id_llr``, then every ``id_reread``-th frame."""
+        if not self._strong[j]:
+            return 1
+        return int(self._frame % max(1, self.params.id_reread) == 0)
+
+    def _identify(self, n: int, n_tracked: int, src: list[int]) -> list[Detection]:
+        """Detections of the measured rows ``[0:n]`` with their identities: each measured
+        pattern inherits the code evidence of its track (a row found in track j's window, or a
+        row of the full search within one major semi-axis of a track's last centre that no row
+        took), decayed by ``id_decay`` and plus this frame's code log-likelihoods (each clipped
+        at -1.5 ``id_llr``); the identity is the word with the most evidence when it leads every
+        other hypothesis (the other words, a plain ring) by ``id_llr``, and a confirmed identity
+        is kept while it stays the most likely one (frames whose read fails or is skipped change
+        nothing); a read that alone rejects the identity by ``id_llr`` restarts the evidence.  The new tracks take the measured rows' evidence in order (in place: a
+        tracked row's track index is never below its new index)."""
+        p = self.params
+        ev_all = self._ev
+        ids = self._ids
+        strong = self._strong
+        tpx = self._track_px
+        n_old = self._n_tracks
+        snap: tuple | None = None
+        taken = set(src)
+        dets: list[Detection] = []
+        m = 0
+        for k in range(n):
+            v = self._dv[k].tolist()
+            if not v[kn.D_OK]:
+                continue
+            if k < n_tracked:
+                j = src[k]
+                if j != m:
+                    ev_all[m] = ev_all[j]
+                    ids[m] = ids[j]
+                    strong[m] = strong[j]
+            else:
+                j = -1
+                if n_old:
+                    if snap is None:
+                        snap = (ev_all[:n_old].copy(), ids[:n_old], strong[:n_old], tpx[:n_old])
+                        snap = (*snap[:3], snap[3].copy())
+                    j = _gate(v[kn.D_PX], v[kn.D_PX + 1], snap[3], taken)
+                if j >= 0:
+                    ev_all[m] = snap[0][j]
+                    ids[m] = snap[1][j]
+                    strong[m] = snap[2][j]
+                else:
+                    ev_all[m] = 0.0
+                    ids[m] = -1
+                    strong[m] = False
+            read_now = v[kn.D_IDSTAT] == 1.0
+            if read_now:
+                ev = ev_all[m]
+                ll = np.maximum(self._lls[k], -1.5 * p.id_llr)
+                if ids[m] >= 0 and ll[ids[m]] <= -p.id_llr:
+                    # this frame alone rejects the identity: another pattern took the track's
+                    # place; its evidence starts again from this read
+                    ev[:] = ll
+                    ids[m] = -1
+                else:
+                    ev *= p.id_decay
+                    ev += ll
+                best = int(ev.argmax())
+                top = ev[best]
+                ev[best] = -np.inf
+                lead = top - ev.max()
+                ev[best] = top
+                if best < kn.N_WORDS and lead >= p.id_llr:
+                    ids[m] = best
+                elif ids[m] >= 0 and best != ids[m]:
+                    ids[m] = -1
+                strong[m] = ids[m] >= 0 and lead >= 2.0 * p.id_llr
+            ident = ids[m]
+            tpx[m, 0] = v[kn.D_PX]
+            tpx[m, 1] = v[kn.D_PX + 1]
+            tpx[m, 2] = max(v[kn.D_AXES], 4.0)
+            angle = None
+            if read_now and ident >= 0 and int(v[kn.D_WORD]) == ident:
+                th = 2.0 * math.pi * (v[kn.D_PHASE] / kn.N_SUB + v[kn.D_ROT]) / kn.CODE_CELLS
+                angle = math.atan2(math.sin(th), math.cos(th))
+            own = angle is not None and v[kn.D_MARGIN] >= p.id_llr
+            dets.append(_detection(v, None if ident < 0 else ident, angle, own))
+            m += 1
         return dets
 
     def _advance_search(self) -> None:
@@ -393,14 +519,26 @@ class RingDetector:
     # ------------------------------------------------------------------------------------------
 
 
-def _detection(v: list[float]) -> Detection:
+def _gate(u: float, v: float, px: np.ndarray, taken: set[int]) -> int:
+    """The track (row of ``px``: last centre u, v and major semi-axis [px]) nearest to (u, v)
+    within its semi-axis and not in ``taken`` (then added to it), or -1."""
+    best = -1
+    bd = math.inf
+    for j in range(px.shape[0]):
+        d = math.hypot(px[j, 0] - u, px[j, 1] - v)
+        if d <= px[j, 2] and d < bd and j not in taken:
+            best = j
+            bd = d
+    if best >= 0:
+        taken.add(best)
+    return best
+
+
+def _detection(v: list[float], pid: int | None, angle: float | None, own: bool) -> Detection:
     """The Detection of a detection vector (D_* of
-    :func:`gcs.vision._kernels.pipeline.measure_all`), with its ID decoded (a plain ring reads all sectors black: no ID, nothing to decode)."""
-    pid = None
-    angle = None
-    if v[kn.D_IDSTAT] == 1.0 and (v[kn.D_BITS] or v[kn.D_UNC]):
-        r = decode_read(int(v[kn.D_BITS]), int(v[kn.D_UNC]), int(v[kn.D_PHASE]))
-        pid, angle = r.pattern_id, r.angle_rad
+    :func:`gcs.vision._kernels.pipeline.measure_all`, as a list) with its identity (``own``:
+    the frame's own read gave it)."""
+    c = v[kn.D_COV : kn.D_COV + 6]
     return Detection(
         (v[1], v[2], v[3]),
         (v[4], v[5], v[6]),
@@ -411,6 +549,9 @@ def _detection(v: list[float]) -> Detection:
         v[kn.D_QUAL],
         pid,
         angle,
+        occluded_fraction=v[kn.D_OCC],
+        position_cov=((c[0], c[1], c[2]), (c[1], c[3], c[4]), (c[2], c[4], c[5])),
+        id_read=own,
     )
 
 

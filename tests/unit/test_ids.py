@@ -119,3 +119,61 @@ def test_no_wrong_ids_under_heavy_noise_and_small_size():
                 wrong += d.pattern_id != pid
     assert wrong == 0
     assert read >= 5  # and the test did read some
+
+
+def _degrade(img, sigma, motion, noise, rng):
+    from gcs.bench.vision import degrade
+
+    return degrade(img, sigma, motion, noise, rng, angle=0.7)
+
+
+@pytest.mark.parametrize(("dist", "sigma", "motion"), [(3.0, 1.2, 0.0), (2.5, 1.0, 3.0)])
+def test_ids_read_under_blur_and_noise(dist, sigma, motion):
+    """Soft decisions read the code through blur and motion blur (a hard threshold at mid grey
+    read 0 of 200 at 2.5 m with sigma = 1 px): every frame's own read right or None, most
+    right, and the tracked identity right in every frame after the first."""
+    rng = np.random.default_rng(int(10 * dist))
+    det = RingDetector(LENS, GEO)
+    one = RingDetector(LENS, GEO, warm_up=False)
+    own = tracked = 0
+    for k in range(8):
+        pid = 23
+        R = facing_rotation(0.5 + 0.03 * k, math.radians(25), 1.0)
+        t = np.array([0.3 + 0.005 * k, -0.2, dist])
+        img = render(LENS, [PatternPose(GEO, pid, R, t)], RenderOptions(background=150.0), rng=rng)
+        img = _degrade(img, sigma, motion, 5.0, rng)
+        d = det.detect(img)
+        one.reset()
+        s = one.detect(img)
+        assert len(d) == 1 and len(s) == 1
+        assert s[0].pattern_id in (None, pid) and d[0].pattern_id in (None, pid)
+        own += s[0].pattern_id == pid
+        tracked += d[0].pattern_id == pid and k > 0
+    assert own >= 5
+    assert tracked == 7
+
+
+def test_identity_kept_by_tracking_when_reads_fail():
+    """Once confirmed, a tracked pattern keeps its ID through frames too blurred to read, and
+    loses it when another pattern takes its place."""
+    rng = np.random.default_rng(3)
+    det = RingDetector(LENS, GEO)
+    R = facing_rotation(0.2, math.radians(15), 0.4)
+    t = np.array([0.1, 0.05, 2.0])
+    ro = RenderOptions(background=150.0, noise_std=3.0)
+    d = det.detect(render(LENS, [PatternPose(GEO, 40, R, t)], ro, rng=rng))
+    assert d[0].pattern_id == 40 and d[0].id_read
+    for _ in range(4):  # code cells smeared: this frame's read alone gives no ID
+        img = _degrade(render(LENS, [PatternPose(GEO, 40, R, t)], ro, rng=rng), 3.5, 0, 3, rng)
+        one = RingDetector(LENS, GEO, warm_up=False).detect(img)
+        assert one and one[0].pattern_id is None
+        d = det.detect(img)
+        assert len(d) == 1 and d[0].pattern_id == 40 and not d[0].id_read
+    # another pattern at the same place: the first read of it (reads of a strongly confirmed
+    # track are skipped in all but every id_reread-th frame) rejects the identity at once
+    seen = []
+    for _ in range(det.params.id_reread + 1):
+        d = det.detect(render(LENS, [PatternPose(GEO, 7, R, t)], ro, rng=rng))
+        seen.append(d[0].pattern_id)
+    k = next(i for i, x in enumerate(seen) if x != 40)
+    assert k < det.params.id_reread and set(seen[k:]) <= {None, 7} and seen[-1] == 7

@@ -186,12 +186,16 @@ M_BAND, M_ITER, M_R_OUT, M_R_IN, M_CODE0, M_CODE1, M_CODE2, M_READ, M_MIN_CELL, 
     8,
     9,
 )
-M_MARGIN, M_CODE_MID, M_CODE_WIDTH, M_BLURCORR, M_ID_BLUR = 10, 11, 12, 13, 14
+M_ID_LLR, M_CODE_MID, M_CODE_WIDTH, M_BLURCORR = 10, 11, 12, 13
+M_S2_FLOOR = 14  # floor of the code fit's residual variance (normalized grey^2)
 M_QXI = 15  # xi tolerance of test (5), for the quality value
 M_TRACK_MARGIN = 16  # tracking window margin, fraction of the box size (+ 4 px)
-N_MPARAMS = 17
+M_OUTLIER = 17  # edge points beyond this many robust sigmas of the conic are outliers
+M_MAX_OCC = 18  # largest occluded share of the outer boundary a fix is reported with
+M_OCC_COV = 19  # covariance inflation per occluded share: cov *= 1 + M_OCC_COV * occ / (1 - occ)
+N_MPARAMS = 20
 # measure() output vector
-O_POS, O_NRM, O_ALT, O_AMB, O_RES, O_OK, O_IDSTAT, O_BITS, O_UNC, O_PHASE, O_NPTS = (
+O_POS, O_NRM, O_ALT, O_AMB, O_RES, O_OK, O_IDSTAT, O_WORD, O_MARGIN, O_PHASE, O_NPTS = (
     0,
     3,
     6,
@@ -207,10 +211,18 @@ O_POS, O_NRM, O_ALT, O_AMB, O_RES, O_OK, O_IDSTAT, O_BITS, O_UNC, O_PHASE, O_NPT
 O_SIG2 = 17
 O_BLACK = 18  # ring black level: mean of its darkest tenth
 O_WHITE = 19  # disc white level: mean of its brightest tenth
-N_MOUT = 20
-# O_IDSTAT: 0 not read (disabled), 1 read, 2 too small, 3 low contrast, 4 outside image
+O_ROT = 20  # code rotation of the best word (read sector i = code sector i - rot)
+O_GAIN = 21  # fitted code contrast (normalized)
+O_OCC = 22  # occluded share of the outer boundary
+O_COV = 23  # position covariance (6: xx, xy, xz, yy, yz, zz) [m^2]
+N_MOUT = 29
+# O_IDSTAT: 0 not read (disabled or skipped), 1 read (O_WORD: word index, -1 plain ring),
+# 2 too small, 3 low contrast, 4 outside image
+# O_MARGIN: log-likelihood margin of the best code hypothesis over the second best
 CODE_CELLS = 16
 N_SUB = 8
+N_WORDS = 71  # code words (gcs.vision.pattern.CODEBOOK); code log-likelihood rows are N_WORDS + 1
+# long (the last entry: plain ring)
 
 
 # detection vector (one row per pattern, filled by measure_all)
@@ -223,10 +235,13 @@ D_ROUND = 11  # |rho| of eq. (1)
 D_BW = 12  # inner white / outer black pixels
 D_QUAL = 13  # quality 0..1
 D_IDSTAT = 14  # O_IDSTAT
-D_BITS = 15
-D_UNC = 16
+D_WORD = 15  # O_WORD
+D_MARGIN = 16  # O_MARGIN
 D_PHASE = 17
-N_DET = 18
+D_ROT = 18
+D_OCC = 19  # O_OCC
+D_COV = 20  # O_COV (6)
+N_DET = 26
 # track row (one per measured pattern, in detection order): next start pixel, threshold, window
 T_START, T_THR, T_X0, T_Y0, T_X1, T_Y1 = 0, 1, 2, 3, 4, 5
 N_TRACK = 6

@@ -8,60 +8,64 @@ import math
 import numpy as np
 from numba import njit
 
-from gcs.vision._kernels.code import (
-    read_code,
-)
-from gcs.vision._kernels.conic import (
-    conic_centre,
-    fit_conic,
-)
-from gcs.vision._kernels.edges import (
-    edge_points,
-    inner_edge_points,
-)
+from gcs.vision._kernels.code import read_code, sector_leak
+from gcs.vision._kernels.conic import conic_centre, fit_conic
+from gcs.vision._kernels.edges import edge_points, inner_edge_points
 from gcs.vision._kernels.layout import (
     CODE_CELLS,
     D_AXES,
-    D_BITS,
     D_BW,
+    D_COV,
     D_IDSTAT,
+    D_MARGIN,
+    D_OCC,
     D_OK,
     D_PHASE,
     D_POS,
     D_PX,
     D_QUAL,
+    D_ROT,
     D_ROUND,
-    D_UNC,
+    D_WORD,
     M_BAND,
     M_BLURCORR,
     M_CODE0,
     M_CODE2,
     M_CODE_MID,
     M_CODE_WIDTH,
-    M_ID_BLUR,
     M_ID_CONTRAST,
     M_ITER,
-    M_MARGIN,
+    M_MAX_OCC,
     M_MIN_CELL,
+    M_OCC_COV,
+    M_OUTLIER,
     M_QXI,
     M_R_IN,
     M_R_OUT,
     M_READ,
+    M_S2_FLOOR,
     M_TRACK_MARGIN,
     N_SUB,
-    O_BITS,
     O_BLACK,
+    O_COV,
+    O_GAIN,
     O_IDSTAT,
+    O_MARGIN,
     O_NPTS,
+    O_OCC,
     O_OK,
     O_PHASE,
     O_POS,
+    O_ROT,
     O_SIG2,
-    O_UNC,
     O_WHITE,
+    O_WORD,
     S_BMEAN,
     S_CX,
+    S_CXX,
+    S_CXY,
     S_CY,
+    S_CYY,
     S_E0,
     S_E1,
     S_ICX,
@@ -91,23 +95,174 @@ from gcs.vision._kernels.layout import (
     load_window,
     relabel,
 )
-from gcs.vision._kernels.lens import (
-    undistort,
-)
-from gcs.vision._kernels.pose import (
-    pose_from_conic,
-)
-from gcs.vision._kernels.segment import (
-    core_levels,
-    mid_level,
-    scan,
-)
+from gcs.vision._kernels.lens import project_point, undistort
+from gcs.vision._kernels.pose import pose_from_conic
+from gcs.vision._kernels.segment import core_levels, mid_level, scan
+
+N_BINS = 24
+"""Angular bins of the outer boundary for the occluded share (15 deg each)."""
 
 
 @njit(cache=True)
-def measure(flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, out):
-    """Everything after detection for one pattern (sub-pixel boundary, undistortion, conic, pose,
-    code sectors) in one compiled call; results in ``out`` (O_* indices).  Returns ok."""
+def sampson_px(Q, pts, n, fpx, res):
+    """Sampson distance of ``pts[0:n]`` (normalized coordinates) to the conic Q, times ``fpx``
+    (pixels per normalized unit), into ``res``."""
+    for k in range(n):
+        x = pts[k, 0]
+        y = pts[k, 1]
+        m0 = Q[0, 0] * x + Q[0, 1] * y + Q[0, 2]
+        m1 = Q[1, 0] * x + Q[1, 1] * y + Q[1, 2]
+        m2 = Q[2, 0] * x + Q[2, 1] * y + Q[2, 2]
+        val = x * m0 + y * m1 + m2
+        g = 2.0 * math.sqrt(m0 * m0 + m1 * m1)
+        res[k] = abs(val) / g * fpx if g > 0.0 else 1e9
+
+
+@njit(cache=True)
+def robust_outer_fit(edge, edge_norm, n, row, iters, k_out, fpx, keep):
+    """Conic of the outer boundary from its edge points with outlier rejection (eq. 6).
+
+    Points far from the segment's moment ellipse (eqs. 3-4: |Mahalanobis radius - 1| > 0.3) are
+    dropped first: on a ring merged with another dark blob they lie on the blob.  Then a conic
+    is fitted (:func:`gcs.vision._kernels.conic.fit_conic`) and points farther than ``k_out``
+    robust sigmas (1.4826 MAD of the Sampson distances in pixels, at least 0.3 px) are rejected
+    and the conic refitted, until none is rejected (at most 3 rounds).  ``keep`` (n,) receives 1
+    for an inlier.  Returns (Q, inliers, robust sigma [px])."""
+    cx = row[S_CX]
+    cy = row[S_CY]
+    a = row[S_CXX]
+    b = row[S_CXY]
+    c = row[S_CYY]
+    det = a * c - b * b
+    m = 0
+    for k in range(n):
+        keep[k] = 1
+    if det > 0.0:
+        # filled-disc covariance of an ellipse of semi-axes e: e^2 / 4 along each axis
+        ia = c / det * 0.25
+        ib = -b / det * 0.25
+        ic = a / det * 0.25
+        for k in range(n):
+            du = edge[k, 0] - cx
+            dv = edge[k, 1] - cy
+            rr = math.sqrt(max(ia * du * du + 2.0 * ib * du * dv + ic * dv * dv, 0.0))
+            if abs(rr - 1.0) > 0.3:
+                keep[k] = 0
+    res = np.empty(n)
+    Q = np.zeros((3, 3))
+    sig = 0.0
+    for _round in range(4):
+        m = 0
+        for k in range(n):
+            if keep[k]:
+                m += 1
+        if m < 8:
+            return Q, m, sig
+        pts = np.empty((m, 2))
+        j = 0
+        for k in range(n):
+            if keep[k]:
+                pts[j, 0] = edge_norm[k, 0]
+                pts[j, 1] = edge_norm[k, 1]
+                j += 1
+        Q = fit_conic(pts, m, iters)
+        sampson_px(Q, edge_norm, n, fpx, res)
+        r_in = np.empty(m)
+        j = 0
+        for k in range(n):
+            if keep[k]:
+                r_in[j] = res[k]
+                j += 1
+        sig = 1.4826 * np.median(r_in)
+        lim = max(k_out * sig, 0.3)
+        changed = False
+        for k in range(n):
+            if keep[k] and res[k] > lim:
+                keep[k] = 0
+                changed = True
+        if not changed:
+            break
+    return Q, m, sig
+
+
+@njit(cache=True)
+def occluded_share(edge, keep, n, cx, cy):
+    """Share of the outer boundary without support: of :data:`N_BINS` angular bins about the
+    ellipse centre (cx, cy) [px], those with no inlier among ``edge[0:n]`` (``keep`` = 1) or
+    more rejected points than inliers.  Then the inliers are moved to the front of ``edge``
+    (order kept)."""
+    inl = np.zeros(N_BINS, np.int64)
+    outl = np.zeros(N_BINS, np.int64)
+    for k in range(n):
+        a = math.atan2(edge[k, 1] - cy, edge[k, 0] - cx)
+        b = int((a + math.pi) / (2.0 * math.pi) * N_BINS) % N_BINS
+        if keep[k]:
+            inl[b] += 1
+        else:
+            outl[b] += 1
+    occ = 0
+    for i in range(N_BINS):
+        if inl[i] == 0 or outl[i] > inl[i]:
+            occ += 1
+    return occ / N_BINS
+
+
+@njit(cache=True)
+def compact_points(edge, edge_norm, keep, n):
+    """Move the points with ``keep`` = 1 to the front of ``edge`` and ``edge_norm`` (order
+    kept); returns their count."""
+    j = 0
+    for k in range(n):
+        if keep[k]:
+            edge[j, 0] = edge[k, 0]
+            edge[j, 1] = edge[k, 1]
+            edge_norm[j, 0] = edge_norm[k, 0]
+            edge_norm[j, 1] = edge_norm[k, 1]
+            j += 1
+    return j
+
+
+@njit(cache=True)
+def position_cov(pos, alt, sig_px, n_in, r_px, fpx, sig2, occ, mp, out):
+    """Position covariance [m^2] (6: xx, xy, xz, yy, yz, zz) of a fix at ``pos``.
+
+    Along the line of sight: the relative range error equals the relative radius error,
+    sigma_D = D sigma_R / R, sigma_R^2 = s^2 / n + (0.1 px)^2 + (0.3 sigma_blur^2 / 2R)^2 (s the
+    edge points' robust scatter [px] over n inliers; a floor for the edge level and the pixel
+    grain; a third of the blur-shrink correction); across it sigma_lat = D sigma_c / f,
+    sigma_c^2 = 2 s^2 / n + (0.05 px)^2.  Both are inflated by 1 + ``mp[M_OCC_COV]`` occ /
+    (1 - occ) for the occluded share occ (a fit to an arc constrains the centre and the size
+    less than one to the whole ellipse).  The two-fold ambiguity adds d d^T / 4 with d the
+    difference to the rejected candidate, so that choosing the wrong one is a 2-sigma error."""
+    D = math.sqrt(pos[0] ** 2 + pos[1] ** 2 + pos[2] ** 2)
+    s2 = sig_px * sig_px / max(n_in, 1)
+    shrink = 0.3 * sig2 / (2.0 * r_px)
+    sr2 = s2 + 0.01 + shrink * shrink
+    sc2 = 2.0 * s2 + 0.0025
+    infl = 1.0 + mp[M_OCC_COV] * occ / max(1.0 - occ, 1e-3)
+    var_d = (D * D * sr2 / (r_px * r_px)) * infl * infl
+    var_l = (D * D * sc2 / (fpx * fpx)) * infl * infl
+    el = np.empty(3)
+    for i in range(3):
+        el[i] = pos[i] / D
+    d = np.empty(3)
+    for i in range(3):
+        d[i] = pos[i] - alt[i]
+    k = 0
+    for i in range(3):
+        for j in range(i, 3):
+            eye = 1.0 if i == j else 0.0
+            out[k] = var_l * (eye - el[i] * el[j]) + var_d * el[i] * el[j] + 0.25 * d[i] * d[j]
+            k += 1
+
+
+@njit(cache=True)
+def measure(flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, out, ll, read):
+    """Everything after detection for one pattern (sub-pixel boundary, undistortion, robust conic,
+    pose, covariance, ID code) in one compiled call; results in ``out`` (O_* indices), the code
+    hypotheses' log-likelihoods in ``ll`` (when read).  ``read``: 0 skips the code read.
+    Returns ok (False also when the occluded share exceeds ``mp[M_MAX_OCC]`` or the inner disc
+    contradicts the fix)."""
     out[:] = 0.0
     blur = np.zeros(2)
     # ring black: mean of the darkest tenth of the black segment's pixels.  (The mean of its
@@ -145,13 +300,29 @@ def measure(flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, out):
     if n < 8:
         return False
     undistort(edge[:n], K, dist, edge_norm)
-    Q = fit_conic(edge_norm, n, int(mp[M_ITER]))
+    fpx = math.sqrt(K[0, 0] * K[1, 1])
+    keep = np.empty(n, np.int64)
+    Q, n_in, sig_px = robust_outer_fit(
+        edge, edge_norm, n, row, int(mp[M_ITER]), mp[M_OUTLIER], fpx, keep
+    )
+    if n_in < 8:
+        return False
+    ou, ov = conic_centre(Q)
+    cen = np.empty(3)
+    cen[0] = ou
+    cen[1] = ov
+    cen[2] = 1.0
+    cxp, cyp = project_point(cen, K, dist)
+    occ = occluded_share(edge, keep, n, cxp, cyp)
+    compact_points(edge, edge_norm, keep, n)
+    out[O_OCC] = occ
+    if occ > mp[M_MAX_OCC]:
+        return False
     ic = np.empty((1, 2))
     icp = np.empty((1, 2))
     icp[0, 0] = row[S_ICX]
     icp[0, 1] = row[S_ICY]
     undistort(icp, K, dist, ic)
-    ou, ov = conic_centre(Q)
     ni = inner_edge_points(
         flat,
         st,
@@ -166,15 +337,21 @@ def measure(flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, out):
         mp[M_BAND],
         white_c,
         black_lo,
-        edge[n:],
+        edge[n_in:],
     )
-    inner_norm = edge_norm[n : n + ni]
-    undistort(edge[n : n + ni], K, dist, inner_norm)
+    inner_norm = edge_norm[n_in : n_in + ni]
+    undistort(edge[n_in : n_in + ni], K, dist, inner_norm)
     pose = np.zeros(15)
     if not pose_from_conic(
         Q, mp[M_R_OUT], mp[M_R_IN], ic[0, 0] - ou, ic[0, 1] - ov, inner_norm, ni, pose
     ):
         return False
+    # inner disc as the consistency check: its edge points must lie on the inner circle the
+    # fix predicts (RMS Sampson distance, pixels) within the edge scatter and a pixel
+    if ni >= 8 and pose[10] * fpx > max(1.0, 4.0 * sig_px):
+        return False
+    rr = math.sqrt(row[S_E0] * row[S_E1])  # mean semi-axis [px] (eq. 4)
+    minor = row[S_E1]
     # Blur shrinks the mid-grey contour of a dark convex disc by sigma^2 / (2 R) (sigma^2: PSF
     # variance incl. the pixel box = measured spread - 1/12 of the differencing); R = mean
     # semi-axis [px].  Scale the position by R / (R + shift) to undo it.
@@ -182,7 +359,6 @@ def measure(flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, out):
     if blur[1] >= 4:
         sig2 = min(max(blur[0] / blur[1] - 1.0 / 12.0, 0.0), 4.0)
     if mp[M_BLURCORR] != 0.0:
-        rr = math.sqrt(row[S_E0] * row[S_E1])
         f = 1.0 / (1.0 + sig2 / (2.0 * rr * rr))
         for i in range(3):
             pose[i] *= f
@@ -192,52 +368,43 @@ def measure(flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, out):
     out[O_WHITE] = white_c
     out[0:11] = pose[0:11]
     out[O_OK] = 1.0
-    if mp[M_READ] == 0.0:
+    position_cov(pose[0:3], pose[6:9], sig_px, n_in, rr, fpx, sig2, occ, mp, out[O_COV : O_COV + 6])
+    if mp[M_READ] == 0.0 or read == 0:
         return True
-    minor = row[S_E1]
+    # physical limits of the code: a sector (along the ring at the code's mid radius, on the
+    # ellipse's minor axis) and the code annulus' width must span a minimum of pixels
     cell_px = 2.0 * math.pi * mp[M_CODE_MID] * minor / CODE_CELLS
-    # a code sector must be long enough against the measured blur (blurred neighbouring
-    # sectors merge, and a confident but wrong read would follow)
-    min_cell = max(mp[M_MIN_CELL], mp[M_ID_BLUR] * math.sqrt(sig2))
-    if cell_px < min_cell or mp[M_CODE_WIDTH] * minor < 1.5:
+    if cell_px < mp[M_MIN_CELL] or mp[M_CODE_WIDTH] * minor < 0.8:
         out[O_IDSTAT] = 2.0
         return True
-    black = row[S_BMEAN]
-    white = row[S_WMEAN]
-    if white - black < mp[M_ID_CONTRAST]:
+    if row[S_WMEAN] - row[S_BMEAN] < mp[M_ID_CONTRAST]:
         out[O_IDSTAT] = 3.0
         return True
-    ok, bits, unc, phase = read_code(
-        flat,
-        width,
-        height,
-        K,
-        dist,
-        pose[0:3],
-        pose[3:6],
-        mp[M_CODE0 : M_CODE2 + 1],
-        N_SUB,
-        CODE_CELLS,
-        mp[M_MARGIN],
-        black,
-        white,
-    )
+    leak = sector_leak(2.0 * math.pi * mp[M_CODE_MID] * rr / CODE_CELLS, math.sqrt(sig2), N_SUB)
+    ok, word, rot, phase, margin, gain = read_code(
+        flat, width, height, K, dist, pose[0:3], pose[3:6], mp[M_CODE0 : M_CODE2 + 1], N_SUB,
+        black_lo, white_c, leak, mp[M_S2_FLOOR], ll,
+    )  # fmt: skip
     if not ok:
         out[O_IDSTAT] = 4.0
         return True
     out[O_IDSTAT] = 1.0
-    out[O_BITS] = bits
-    out[O_UNC] = unc
+    out[O_WORD] = word
+    out[O_MARGIN] = margin
     out[O_PHASE] = phase
+    out[O_ROT] = rot
+    out[O_GAIN] = gain
     return True
 
 
 @njit(cache=True)
 def measure_all(
-    flat, st, q, width, height, rows, n, K, dist, mp, edge, edge_norm, mouts, dv, tracks
-):
-    """:func:`measure` for the patterns ``rows[0:n]``: results in ``mouts[k]``, the detection
-    vector (D_*) in ``dv[k]``; the tracks (T_*) of the measured ones, in order, in ``tracks``.
+    flat, st, q, width, height, rows, n, K, dist, mp, edge, edge_norm, mouts, dv, tracks, lls,
+    reads,
+):  # fmt: skip
+    """:func:`measure` for the patterns ``rows[0:n]``: results in ``mouts[k]``, the code
+    log-likelihoods in ``lls[k]`` (``reads[k]`` = 0: not read), the detection vector (D_*) in
+    ``dv[k]``; the tracks (T_*) of the measured ones, in order, in ``tracks``.
     Next threshold: midway between the ring's black and the disc's white (the cores' levels of
     :func:`measure`: the plain segment means are biased towards each other by the blurred edges,
     which puts the threshold low, where the inner disc looks too large for the ratio test).
@@ -248,7 +415,9 @@ def measure_all(
         o = mouts[k]
         d = dv[k]
         d[:] = 0.0
-        if not measure(flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, o):
+        if not measure(
+            flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, o, lls[k], reads[k]
+        ):
             continue
         d[D_OK] = 1.0
         for i in range(6):
@@ -266,9 +435,13 @@ def measure_all(
             * min(1.0, row[S_E1] / 8.0)
         )
         d[D_IDSTAT] = o[O_IDSTAT]
-        d[D_BITS] = o[O_BITS]
-        d[D_UNC] = o[O_UNC]
+        d[D_WORD] = o[O_WORD]
+        d[D_MARGIN] = o[O_MARGIN]
         d[D_PHASE] = o[O_PHASE]
+        d[D_ROT] = o[O_ROT]
+        d[D_OCC] = o[O_OCC]
+        for i in range(6):
+            d[D_COV + i] = o[O_COV + i]
         t = tracks[nt]
         nt += 1
         t[T_THR] = mid_level(o[O_BLACK], o[O_WHITE])
@@ -298,7 +471,7 @@ def track_window(flat, st, width, height, q, cnt, rows, n, track, prm, reasons):
         relabel(st, q, rows, n)
     if scan(
         flat, st, width, x0, y0, x1, y1, q, cnt, track[T_START], track[T_THR], prm, rows[n:], 1,
-        reasons, 1, 1,
+        reasons, 1, 1, False,
     ):  # fmt: skip
         r = rows[n]
         if r[S_XMIN] > x0 + 1 and r[S_XMAX] < x1 - 1 and r[S_YMIN] > y0 + 1 and r[S_YMAX] < y1 - 1:
@@ -309,7 +482,7 @@ def track_window(flat, st, width, height, q, cnt, rows, n, track, prm, reasons):
 @njit(cache=True)
 def search_frame(
     flat, st, width, height, q, cnt, rows, n, want, start, thr, prm, reasons, step, cstep, K,
-    dist, mp, edge, edge_norm, mouts, dv, tracks, res,
+    dist, mp, edge, edge_norm, mouts, dv, tracks, lls, reads, res,
 ):  # fmt: skip
     """Step 2 of a frame: load the whole frame (the patterns ``rows[0:n]`` found before keep
     their labels, so the scan skips them) and scan it at ``thr`` for up to ``want - n`` more
@@ -320,12 +493,12 @@ def search_frame(
     relabel(st, q, rows, n)
     found = scan(
         flat, st, width, 0, 0, width - 1, height - 1, q, cnt, start, thr, prm, rows[n:],
-        want - n, reasons, step, cstep,
+        want - n, reasons, step, cstep, True,
     )  # fmt: skip
     res[0] = found
     res[1] = 0
     if n + found:
         res[1] = measure_all(
             flat, st, q, width, height, rows, n + found, K, dist, mp, edge, edge_norm, mouts, dv,
-            tracks,
+            tracks, lls, reads,
         )  # fmt: skip

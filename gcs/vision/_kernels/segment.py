@@ -657,9 +657,10 @@ def _scan_row(
     reasons,
     rlo,
     rhi,
+    check,
 ):
     """Scan flat indices i0, i0 + cstep, ... < i1 of one row; returns the updated number of
-    patterns found.  A rejected segment's queue entries are given back (its pixels stay
+    patterns found (``check`` = False: candidates are accepted without :func:`confirm`).  A rejected segment's queue entries are given back (its pixels stay
     labelled), so the queue holds only the patterns found and the segment being examined and
     stays small and in cache; ``cnt[2]`` counts all pixels labelled."""
     min_size = int(prm[P_MIN_SIZE])
@@ -686,7 +687,7 @@ def _scan_row(
                 ok = _examine(
                     flat, st, width, height, q, cnt, qstart, thr, prm, out[found], reasons, rlo, rhi
                 )
-                if ok and not confirm(flat, width, height, q, out[found], thr, prm, reasons):
+                if ok and check and not confirm(flat, width, height, q, out[found], thr, prm, reasons):
                     ok = False
                     for k in range(qstart, cnt[0]):  # its own codes are not needed
                         st[q[k]] = JUNK
@@ -707,8 +708,9 @@ def _scan_row(
 
 @njit(cache=True)
 def scan(
-    flat, st, width, x0, y0, x1, y1, q, cnt, start, thr, prm, out, max_found, reasons, step, cstep
-):
+    flat, st, width, x0, y0, x1, y1, q, cnt, start, thr, prm, out, max_found, reasons, step, cstep,
+    check,
+):  # fmt: skip
     """Raster scan of the loaded window [x0, x1] x [y0, y1] (rim included; see
     :func:`load_window`) from flat index ``start`` for black pixels not yet labelled; each starts
     a flood fill and, when large enough, the segment tests (:func:`_examine`).
@@ -719,6 +721,8 @@ def scan(
     in runs at least as long as the ring is wide along the row, so one of its pixels is on the
     lattice when that is at least ``cstep``; the fill then takes in the whole ring whatever rows
     it covers, and segments that meet no lattice pixel are never classified at all.
+    ``check``: candidates must pass :func:`confirm` (False only for a tracked pattern's window:
+    it passed when it was first found, and tracking follows it at its own mid level).
     Stops after ``max_found`` patterns; returns how many were found (their statistics in
     ``out[0:found]``).  Found patterns stay labelled, so a later scan in the same frame skips them.
     """
@@ -764,6 +768,7 @@ def scan(
             reasons,
             rlo,
             rhi,
+            check,
         )
         if found >= max_found:
             break
