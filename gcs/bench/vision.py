@@ -449,7 +449,7 @@ def degrade(img, blur_sigma: float, motion_px: float, noise: float, rng, angle: 
     if blur_sigma > 0:
         f = cv2.GaussianBlur(f, (0, 0), blur_sigma)
     if motion_px > 0:
-        n = int(math.ceil(motion_px)) | 1
+        n = math.ceil(motion_px) | 1
         k = np.zeros((n * 4 + 1, n * 4 + 1), np.float32)
         c = 2 * n
         for s in np.linspace(-0.5, 0.5, 8 * n + 1):
