@@ -687,7 +687,11 @@ def _scan_row(
                 ok = _examine(
                     flat, st, width, height, q, cnt, qstart, thr, prm, out[found], reasons, rlo, rhi
                 )
-                if ok and check and not confirm(flat, width, height, q, out[found], thr, prm, reasons):
+                if (
+                    ok
+                    and check
+                    and not confirm(flat, width, height, q, out[found], thr, prm, reasons)
+                ):
                     ok = False
                     for k in range(qstart, cnt[0]):  # its own codes are not needed
                         st[q[k]] = JUNK
