@@ -102,6 +102,49 @@ def _fss_seeds(scenario: Path, seeds: int, first: int = 0) -> dict[str, Any]:
 
 
 def register(app: typer.Typer) -> None:
+    @app.command("coverage-soak")
+    def coverage_soak(
+        scenario: Path = typer.Option(
+            SCEN / "coverage_paper.toml", "--scenario", help="Coverage scenario TOML."
+        ),
+        flights: int = typer.Option(10, "--flights", min=1, help="Flights, flown in sequence."),
+        speed: float = typer.Option(1.0, "--speed", min=0.1, max=20.0, help="gcs sim --speed."),
+        runs: Path = typer.Option(Path("runs"), "--runs", help="Folder for the run directories."),
+        json_out: bool = typer.Option(False, "--json", help="JSON on stdout."),
+    ) -> None:
+        """Fly `gcs mission run coverage` N times in sequence: each flight's constraint
+        violations and flown vs planned coverage (exit 1 unless every flight has 0 violations
+        and coverage within 3 points of the plan; docs/BENCHMARKS.md)."""
+        from gcs.bench.coverage import soak
+
+        with progress("coverage soak", flights, enabled=not json_out) as step:
+
+            def done(k: int, row: dict[str, Any]) -> None:
+                step.advance()
+                step.say(f"flight {k + 1}: {'ok' if row['ok'] else 'FAILED'}")
+
+            out = soak(scenario, flights, runs, speed=speed, on_flight=done)
+        if json_out:
+            print_json(out)
+        else:
+            from rich.table import Table
+
+            tab = Table(title=f"coverage soak: {out['flights_ok']} of {flights} flights ok")
+            for col in ("flight", "violations", "coverage", "planned", "final error m", "load"):
+                tab.add_column(col)
+            for k, r in enumerate(out["flights"]):
+                tab.add_row(
+                    str(k + 1),
+                    str(r["constraint_violations"]),
+                    f"{100 * r['coverage_fraction']:.1f} %",
+                    f"{100 * r['planned_coverage_fraction']:.1f} %",
+                    f"{r['final_error_m']:.2f}",
+                    f"{r['load_1min']:.1f}",
+                )
+            print_rich_table(tab)
+        if out["flights_ok"] < flights:
+            raise typer.Exit(1)
+
     @app.command("planners")
     def planners(
         json_out: bool = typer.Option(False, "--json", help="JSON on stdout."),

@@ -441,7 +441,7 @@ def _swarm_launch(cfg: Any, opt: SwarmFlightOptions,
 
 def _swarm_spec(name: str, cfg: Any, vls: list[Any], port: int, opt: SwarmFlightOptions,
                 autopilot_to_ground: bool = False,
-                world: dict[str, Any] | None = None) -> Any:  # fmt: skip
+                world: dict[str, Any] | None = None, clock: str = "wall") -> Any:  # fmt: skip
     from gcs.experiments.launch import LaunchSpec
 
     if world is None:
@@ -450,7 +450,7 @@ def _swarm_spec(name: str, cfg: Any, vls: list[Any], port: int, opt: SwarmFlight
         name=name, vehicles=vls, world=world,
         speed=opt.speed, duration_s=None, seed=cfg.seed, runs_root=opt.runs_root,
         ground_url=f"udpout:127.0.0.1:{port}", sim_gcs_port=port if autopilot_to_ground else 0,
-        ready_timeout_s=opt.ready_timeout_s,
+        ready_timeout_s=opt.ready_timeout_s, clock=clock,
     )  # fmt: skip
 
 
@@ -745,7 +745,12 @@ def fly_coverage_mission(
     launch_pts = np.array([v.initial_position_m for v in vls])
     lag = np.array([v.config.controller.kd / v.config.controller.kp for v in vls])
     port = free_port()
-    spec = _swarm_spec(f"coverage-{cfg.name}", cfg, vls, port, opt, autopilot_to_ground=True)
+    # the onboards on the simulated time (--clock sim): with their wall clocks, a simulator
+    # slowed by the load (0.78x real time in a flight at load ~15) stretched every odometry by
+    # the same factor, the vehicles stopped short of the plan (final error 1.07 m, coverage
+    # 12 % of 51 % planned) or were carried outside the allowed region
+    spec = _swarm_spec(f"coverage-{cfg.name}", cfg, vls, port, opt, autopilot_to_ground=True,
+                       clock="sim")  # fmt: skip
     missions = parse_plan_json(json.dumps(mission, default=_jsonable), "coverage plan")
     by_sysid = {m.sysid: m for m in missions}
     uploaded: dict[int, str] = {}

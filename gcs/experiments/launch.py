@@ -99,7 +99,10 @@ class LaunchSpec:
     board: ``mavlink`` | ``mikrokopter``; speed: simulated seconds per wall second;
     duration_s: each onboard's ``--duration`` [simulated s] (None = until stopped);
     sim_extra_s: the simulator's own duration cap beyond that (it is stopped earlier);
-    ready_timeout_s: wall seconds for the simulator's endpoints and for each onboard's start.
+    ready_timeout_s: wall seconds for the simulator's endpoints and for each onboard's start;
+    clock: each onboard's ``--clock`` (``wall``, or ``sim``: follow the simulated time of the
+    camera frames, so that a simulator slowed by the machine's load does not stretch the
+    odometry — docs/ONBOARD.md "Clock").
     """
 
     name: str
@@ -116,6 +119,7 @@ class LaunchSpec:
     ready_timeout_s: float = 60.0
     term_timeout_s: float = 5.0
     sim_args: list[str] = field(default_factory=list)
+    clock: str = "wall"
     warm_cache: bool = True
     """Build one detector in a helper process while the simulator starts, so that numba's
     on-disk cache is fresh before N onboards start (else each compiles the kernels itself,
@@ -481,7 +485,7 @@ class Launch:
         write_toml(vpath, vehicle_dict(cfg))
         argv = [
             *GCS_CMD, "onboard", "run", "--vehicle", str(vpath), "--clock-rate", f"{sp.speed:g}",
-            "--clock", "wall", "--ready-file", str(d / "ready.json"), "--json", *v.extra_args,
+            "--clock", sp.clock, "--ready-file", str(d / "ready.json"), "--json", *v.extra_args,
         ]  # fmt: skip
         if sp.duration_s is not None:
             argv += ["--duration", f"{sp.duration_s:g}"]

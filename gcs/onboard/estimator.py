@@ -468,7 +468,7 @@ class RelativeEstimator:
 
     def reanchor_height(self) -> None:
         """Put the height estimate on the ground: p_z := 0, v_z := 0 (the take-off guard,
-        :meth:`gcs.onboard.loop.OnboardLoop._takeoff_guard`)."""
+        :class:`gcs.onboard.loop.TakeoffGuard`)."""
         x = self.x.copy()  # copy-on-write: history snapshots share the state arrays
         x[2] = 0.0
         x[5] = 0.0

@@ -62,7 +62,7 @@ def test_trim_recovers_the_imu_bias_on_the_ground_then_takes_off():
     assert heights[-1, 1] > 1.0 and loop.fs.mode in (Mode.TAKEOFF, Mode.TRACK)
     # the estimator now sees the attitude without the bias
     br, bp = loop.level_trim_rad
-    tel = loop._level_trim(BoardTelemetry(10.0, 0.01 + br, -0.02 + bp, 0.0))
+    tel = loop.trim.apply(BoardTelemetry(10.0, 0.01 + br, -0.02 + bp, 0.0), new_sample=True)
     assert tel.roll_rad == pytest.approx(0.01) and tel.pitch_rad == pytest.approx(-0.02)
 
 
