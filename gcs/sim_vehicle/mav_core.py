@@ -49,7 +49,6 @@ class VehicleOptions:
     signing_key: bytes | None = None
     key_file: Path | None = None
     setpoint_timeout_s: float = 0.5
-    param_encoding: str = "auto"  # auto | bytewise | c_cast
     control_rate_hz: float = 50.0
     rates_hz: dict[str, float] = field(default_factory=dict)
 
@@ -168,7 +167,6 @@ class VehicleCore:
             "rx_unknown": 0,
             "tx_frames": 0,
         }
-        self.bytewise_peers: set[tuple[int, int]] = set()
         self.intervals: dict[int, float] = {
             MSG_IDS[k]: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()
         }
