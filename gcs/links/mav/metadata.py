@@ -3,7 +3,8 @@
 * :data:`AUTOPILOT` — component 1, the PX4-named parameters of the simulated autopilot (ranges as
   PX4's parameter metadata where PX4 has them, else what the simulator can fly);
 * :data:`ONBOARD` — component 191, every parameter of the onboard process (names, units and
-  descriptions from :data:`gcs.paramdefs.PARAMS`; ranges inside the config fields' limits).
+  descriptions from :data:`gcs.paramdefs.PARAMS`; ranges inside the config fields' limits —
+  a parameter without an explicit range here gets its config field's limits).
 
 :func:`lookup` finds a parameter's metadata and :func:`check` is the one range check that the
 vehicles (refusing a PARAM_SET) and the ground (``gcs params set/load``, ``gcs vehicle
@@ -15,8 +16,8 @@ from __future__ import annotations
 
 import math
 
-from gcs.links.mav.params import FLOAT32_MAX, INT32, REAL32, ParamMeta
-from gcs.paramdefs import PARAMS
+from gcs.links.mav.params import FLOAT32_MAX, INT32, REAL32, ParamMeta, meta_for
+from gcs.paramdefs import PARAMS, ParamDef
 
 _PX4: tuple[tuple[str, int, float, float, str, str], ...] = (
     ("BAT_N_CELLS", INT32, 1, 16, "", "battery cells in series"),
@@ -49,18 +50,37 @@ _ONBOARD_RANGES: dict[str, tuple[float, float]] = {
     "CTL_TILT_MAX": (1, 45), "CTL_THR_MIN": (0, 1), "CTL_THR_MAX": (0.01, 1),
     "CTL_RATE": (1, 500),
     "FS_DET_HOLD": (0.05, 60), "FS_DET_LAND": (0.1, 600), "FS_BOARD_SIL": (0.05, 60),
-    "FS_GCS_LOST": (0.1, 600), "FS_TILT_MAX": (1, 90), "FS_ALT_MAX": (0.1, 1000),
+    "FS_GCS_LOST": (0.1, 600), "FS_GCS_LAND": (0.1, 3600), "FS_TILT_MAX": (1, 90), "FS_ALT_MAX": (0.1, 1000),
     "FS_FENCE_R": (0.1, 10000),
     "PAT_ID": (-1, 70), "PAT_D_OUT": (0.01, 5), "PAT_D_IN": (0, 5), "CAM_FPS": (1, 1000),
     "FLOW_MIN_Q": (0, 255),
     "FOLL_PAT_ID": (0, 70), "FOLL_OFS_X": (-100, 100), "FOLL_OFS_Y": (-100, 100),
     "FOLL_OFS_Z": (-100, 100), "FOLL_HEIGHT": (0, 100), "FOLL_VEL_FF": (0, 1),
 }  # fmt: skip
-ONBOARD: dict[str, ParamMeta] = {
-    p.name: ParamMeta(p.name, p.type, *_ONBOARD_RANGES[p.name], p.unit, p.description)
-    for p in PARAMS
-    if p.component == 191
-}
+
+
+def _field_range(field: str) -> tuple[float | None, float | None]:
+    """The limits a VehicleConfig field declares (ge/gt/le/lt; None where it has none)."""
+    from gcs.config import VehicleConfig
+
+    sec, _, fld = field.partition(".")
+    try:
+        info = VehicleConfig.model_fields[sec].annotation.model_fields[fld]  # type: ignore[union-attr]
+    except (AttributeError, KeyError):
+        return None, None
+    lo = hi = None
+    for c in info.metadata:
+        lo = getattr(c, "ge", getattr(c, "gt", lo))
+        hi = getattr(c, "le", getattr(c, "lt", hi))
+    return lo, hi
+
+
+def _onboard_meta(p: ParamDef) -> ParamMeta:
+    lo, hi = _ONBOARD_RANGES.get(p.name) or _field_range(p.field)
+    return meta_for(p.name, p.type, lo, hi, p.unit, p.description)
+
+
+ONBOARD: dict[str, ParamMeta] = {p.name: _onboard_meta(p) for p in PARAMS if p.component == 191}
 """Component 191: the onboard process's parameters."""
 
 BY_COMPONENT: dict[int, dict[str, ParamMeta]] = {1: AUTOPILOT, 191: ONBOARD}
