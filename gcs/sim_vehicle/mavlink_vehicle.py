@@ -33,7 +33,8 @@ changes them *for the address it came from only* (interval -1: off, 0: back to t
 rate), and ``GET_MESSAGE_INTERVAL`` / ``REQUEST_MESSAGE(MESSAGE_INTERVAL)`` answer that link's
 interval.  So a companion computer on the vehicle's API link can turn off what it does not read
 (``gcs onboard`` does, docs/ONBOARD.md) without thinning the ground station's telemetry.  A
-message due for several peers is encoded once and sent to each.
+message due for several peers is encoded for each with that destination's own sequence number
+(as PX4 numbers each MAVLink instance's frames), so a peer sent a subset sees no false losses.
 
 Signing (:class:`gcs.links.signing.Signer`, the MAVLink 2 signing spec): with a 32-byte key,
 outgoing frames are signed and incoming frames must be signed with the key; one signer serves

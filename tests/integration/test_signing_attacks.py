@@ -127,14 +127,10 @@ def test_ground_refuses_forged_future_timestamp_and_replay(signed_sim):
     with contextlib.ExitStack() as stack:
         gs = stack.enter_context(GroundStation([f"udpin:127.0.0.1:{gport}"], keys={1: KEY}))
         gs.require([1], 15.0)
-        # capture one of the vehicle's signed frames on a listener of our own
-        spy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        stack.callback(spy.close)
-        spy.bind(("127.0.0.1", 0))
-        spy.settimeout(5.0)
-        v.destinations.append(spy.getsockname())
-        stack.callback(v.destinations.remove, spy.getsockname())
-        captured, _ = spy.recvfrom(2048)
+        # one of the vehicle's signed frames that the ground accepted
+        with gs.subscribe(["SYS_STATUS"], [1]) as q:
+            _, got = q.get(timeout=10.0)
+        captured = bytes(got.get_msgbuf())
         assert captured[2] & sg.IFLAG_SIGNED
         attacker = Attacker(("127.0.0.1", gport))
         stack.callback(attacker.close)

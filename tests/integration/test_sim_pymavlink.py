@@ -39,7 +39,7 @@ class Sim:
 
     def conn(self, key: bytes | None = None):
         c = ml.connect(f"udpin:127.0.0.1:{self.api}", signing_key=key)
-        ml.wait_heartbeat(c, 15.0, sysid=1)
+        ml.wait_heartbeat(c, 45.0, sysid=1)  # start-up: 8-24 s at load ~15
         return c
 
     def stop(self) -> int:
