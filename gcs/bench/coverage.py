@@ -20,8 +20,14 @@ FLIGHT_KEYS = (
 )  # fmt: skip
 
 
+READY_TIMEOUT_S = 600.0
+"""Wall seconds each flight's simulator and onboards may take to start (a loaded machine)."""
+
+
 def flight_ok(r: dict[str, Any], tolerance: float = COVERAGE_TOLERANCE) -> bool:
     """0 violations, 0 collisions, none crashed, coverage within ``tolerance`` of the plan."""
+    if r.get("error"):
+        return False
     short = r["planned_coverage_fraction"] - r["coverage_fraction"]
     return (
         r["constraint_violations"] == 0
@@ -40,28 +46,37 @@ def soak(
     on_flight: Callable[[int, dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Fly ``flights`` coverage missions in sequence; -> per-flight figures (``FLIGHT_KEYS``,
-    ``ok``, ``load_1min`` at its end) and the totals (``flights_ok``, worst shortfall of
-    coverage, violations)."""
+    ``ok``, ``load_1min`` at its end; ``error`` for a flight that failed to fly, which counts as
+    not ok) and the totals over the flights flown (``flights_ok``, worst shortfall of coverage,
+    violations)."""
+    from gcs.errors import GcsError
     from gcs.experiments.flight_swarm import SwarmFlightOptions, fly_coverage_mission
 
-    rows = []
+    opt = SwarmFlightOptions(
+        speed=speed, runs_root=runs_root, report=False, ready_timeout_s=READY_TIMEOUT_S
+    )
+    rows: list[dict[str, Any]] = []
     for k in range(flights):
-        r = fly_coverage_mission(
-            scenario, SwarmFlightOptions(speed=speed, runs_root=runs_root, report=False)
-        )
-        row = {key: r[key] for key in FLIGHT_KEYS}
-        row["ok"] = flight_ok(r)
-        row["load_1min"] = os.getloadavg()[0]
+        try:
+            r = fly_coverage_mission(scenario, opt)
+        except GcsError as e:
+            row: dict[str, Any] = {"error": str(e), "ok": False, "load_1min": os.getloadavg()[0]}
+        else:
+            row = {key: r[key] for key in FLIGHT_KEYS}
+            row["ok"] = flight_ok(r)
+            row["load_1min"] = os.getloadavg()[0]
         rows.append(row)
         if on_flight is not None:
             on_flight(k, row)
-    short = [r["planned_coverage_fraction"] - r["coverage_fraction"] for r in rows]
+    flown = [r for r in rows if "error" not in r]
+    short = [r["planned_coverage_fraction"] - r["coverage_fraction"] for r in flown]
     return {
         "scenario": str(scenario),
         "flights": rows,
         "flights_ok": sum(r["ok"] for r in rows),
-        "violations": sum(r["constraint_violations"] for r in rows),
-        "collisions": sum(r["collisions"] for r in rows),
-        "worst_coverage_shortfall": max(short) if short else 0.0,
-        "planned_coverage_fraction": rows[0]["planned_coverage_fraction"] if rows else None,
+        "failed_to_fly": len(rows) - len(flown),
+        "violations": sum(r["constraint_violations"] for r in flown),
+        "collisions": sum(r["collisions"] for r in flown),
+        "worst_coverage_shortfall": max(short) if short else None,
+        "planned_coverage_fraction": flown[0]["planned_coverage_fraction"] if flown else None,
     }

@@ -133,6 +133,9 @@ def register(app: typer.Typer) -> None:
             for col in ("flight", "violations", "coverage", "planned", "final error m", "load"):
                 tab.add_column(col)
             for k, r in enumerate(out["flights"]):
+                if "error" in r:
+                    tab.add_row(str(k + 1), f"[red]{r['error']}[/]", "", "", "", "")
+                    continue
                 tab.add_row(
                     str(k + 1),
                     str(r["constraint_violations"]),

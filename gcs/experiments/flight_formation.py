@@ -1,4 +1,4 @@
-"""Formation flight in the simulator (issue 8 item 7): the planner's leader on odometry, followers on
+"""Formation flight in the simulator: the planner's leader on odometry, followers on
 their cameras, the MPC re-planning from the reported states.  Frames and conventions:
 :mod:`gcs.experiments.flights`.
 """
@@ -204,9 +204,8 @@ def fly_formation_mission(
     (~1.2 s x v) *ahead* of its plan — in the short formation_line variants (first target 2.5 m
     out) the followers then swung 0.6-0.7 m ahead, their parents' patterns went 40-50 deg off
     the side cameras' axes (half field of view 41.5 deg), they landed and collided (every one
-    of 4 recorded flights).  (Until 2026-12-23 the feed-forward was kept out by re-sending
-    every step, each DO_FOLLOW restarting the filter — and clearing eq. (9)'s integrals every
-    0.1 s; now a DO_FOLLOW that only moves the offset keeps both.)  The offsets are re-sent
+    of 4 recorded flights).  A DO_FOLLOW that only moves the offset keeps the filter and
+    eq. (9)'s integrals (:func:`gcs.onboard.targets.continues`), so the offsets are re-sent
     every step (``ofs_update_m`` 0).  Using the members'
     plans from the reported states as references instead fed the PID lag back into the plan
     and made the leader oscillate (a limit cycle at the tilt limit), so they are not sent.  Figures are measured on

@@ -1,4 +1,4 @@
-"""Swarm flights in the simulator (issue 9 items 4, 5, 8): tangible FSS and PSO coverage missions.
+"""Swarm flights in the simulator: tangible FSS and PSO coverage missions.
 Frames and conventions: :mod:`gcs.experiments.flights`.
 """
 
@@ -68,14 +68,14 @@ class SwarmFlightOptions:
     #                                 good enough: among those the smallest turn
     yaw_rate_share: float = 0.6  # a tracked yaw profile turns at most at this share of 45 deg/s
     yaw_extra_max_s: float = 10.0  # ... lengthening a move by at most this [s]
-    # a tracked profile turns at most this far per move [deg] (90 deg / 6 s in the 40-iteration
-    # flights of 15:52 and 16:01; 180 / 10 s kept more views with the larger FSS steps)
+    # a tracked profile turns at most this far per move [deg] (180 deg with up to 10 s more per
+    # move keeps more neighbours in view with the larger FSS steps than 90 deg / 6 s)
     yaw_track_max_deg: float = 180.0
     turn_min_s: float = 0.05  # turns shorter than this happen during the move [s]
     turn_settle_s: float = 0.3  # wait after a turn before moving [s]
     # the planner's feasibility check sees the cameras narrowed by this per side [deg] (relative
     # position and yaw errors of the flight; the planner adds 1 deg in its projection); None:
-    # the planner gets no cameras (the FOV not checked, the flights before 2026-12-12 15:40)
+    # the planner gets no cameras (the FOV is not checked)
     plan_fov_margin_deg: float | None = 3.0
     # ... and requires the links possible at intermediate points of the moves
     # (TangibleParams.path_links: a pair crossing in height beyond the vertical FOV mid-move)
@@ -745,10 +745,9 @@ def fly_coverage_mission(
     launch_pts = np.array([v.initial_position_m for v in vls])
     lag = np.array([v.config.controller.kd / v.config.controller.kp for v in vls])
     port = free_port()
-    # the onboards on the simulated time (--clock sim): with their wall clocks, a simulator
-    # slowed by the load (0.78x real time in a flight at load ~15) stretched every odometry by
-    # the same factor, the vehicles stopped short of the plan (final error 1.07 m, coverage
-    # 12 % of 51 % planned) or were carried outside the allowed region
+    # the onboards on the simulated time (--clock sim): with wall clocks a simulator slowed by
+    # the machine's load stretches every odometry by the same factor, and the vehicles stop
+    # short of the plan or are carried outside the allowed region (docs/PLANNERS.md)
     spec = _swarm_spec(f"coverage-{cfg.name}", cfg, vls, port, opt, autopilot_to_ground=True,
                        clock="sim")  # fmt: skip
     missions = parse_plan_json(json.dumps(mission, default=_jsonable), "coverage plan")

@@ -1,4 +1,4 @@
-"""Camera sources from URLs (issue 6, item 1): grey uint8 frames with their capture times.
+"""Camera sources from URLs: grey uint8 frames with their capture times.
 
 URLs (DESIGN.md "Endpoints are URLs")::
 

@@ -50,6 +50,14 @@ from gcs.config import ControllerConfig
 from gcs.geometry import wrap_angle
 from gcs.types import AttitudeSetpoint
 
+TILT_COMPENSATION_MIN_COS = 0.5
+"""The thrust's tilt compensation divides by cos(roll) cos(pitch), floored at this (60 deg of
+tilt: at most twice the thrust)."""
+MAX_YAW_RATE_RAD_S = math.radians(60.0)
+"""Default yaw-rate set-point limit [rad/s]."""
+YAW_SLEW_RAD_S = math.radians(45.0)
+"""Default slew rate of the held heading reference [rad/s]."""
+
 
 @dataclass(frozen=True)
 class ControlOutput:
@@ -78,8 +86,8 @@ class PositionController:
         hover_thrust: float,
         *,
         tilt_compensation: bool = True,
-        max_yaw_rate_rad_s: float = math.radians(60.0),
-        yaw_slew_rad_s: float = math.radians(45.0),
+        max_yaw_rate_rad_s: float = MAX_YAW_RATE_RAD_S,
+        yaw_slew_rad_s: float = YAW_SLEW_RAD_S,
     ) -> None:
         self.cfg = cfg
         self.hover_thrust = float(hover_thrust)
@@ -136,7 +144,7 @@ class PositionController:
         tilt_sat = tilt > self.max_tilt
         thrust_unc = self.hover_thrust - uz
         if self.tilt_compensation:
-            thrust_unc /= max(math.cos(roll_rad) * math.cos(pitch_rad), 0.5)
+            thrust_unc /= max(math.cos(roll_rad) * math.cos(pitch_rad), TILT_COMPENSATION_MIN_COS)
         thrust_sat_hi = thrust_unc > c.thrust_max
         thrust_sat_lo = thrust_unc < c.thrust_min
 
@@ -155,7 +163,9 @@ class PositionController:
             tilt = math.hypot(roll, pitch)
             thrust_unc = self.hover_thrust - uz
             if self.tilt_compensation:
-                thrust_unc /= max(math.cos(roll_rad) * math.cos(pitch_rad), 0.5)
+                thrust_unc /= max(
+                    math.cos(roll_rad) * math.cos(pitch_rad), TILT_COMPENSATION_MIN_COS
+                )
         self.integral = new
 
         if tilt > self.max_tilt:

@@ -68,6 +68,12 @@ LANDED_END_S = 1.0
 """Minimum thrust after LANDED before the process disarms the board and ends [s]."""
 CAMERA_JOIN_S = 2.0
 """Wait for the camera thread at the end [s, wall]."""
+BOARD_CONNECT_S = 3.0
+"""MikroKopter: wait for the version reply [s, wall]."""
+OFFBOARD_START_S = 5.0
+"""MAVLink: wait for the autopilot and each acknowledged start step [s, wall]."""
+COMPANION_HEARTBEAT_HZ = 1.0
+"""HEARTBEAT rate of the process on the board's link [Hz]."""
 
 
 @dataclass
@@ -193,15 +199,9 @@ def vehicle_key(cfg: VehicleConfig, log_dir: Path) -> VehicleKey:
     return VehicleKey(cfg.sysid, COMPID, key, stored=log_dir / f"{cfg.name}.signing.key")
 
 
-def open_board(
-    cfg: VehicleConfig,
-    clock: Clock,
-    signing_key: bytes | None = None,
-    record: Callable[[bytes], None] | None = None,
-) -> Any:
+def open_board(cfg: VehicleConfig, clock: Clock, signing_key: bytes | None = None) -> Any:
     """Open (and start) the flight board named by ``cfg.board``; LinkError names the URL.
-    A MAVLink board signs with ``signing_key`` (the vehicle's key) and requires it, and hands
-    every frame it receives to ``record`` (the .tlog).
+    A MAVLink board signs with ``signing_key`` (the vehicle's key) and requires it.
 
     A MAVLink board gets a ``px4flow`` attribute: a :class:`Px4FlowReader` fed with the
     OPTICAL_FLOW messages the autopilot forwards."""
@@ -210,7 +210,7 @@ def open_board(
 
         board = MikroKopterBoard.open(cfg.board.url, clock, cfg.board)
         try:
-            board.connect(timeout_s=3.0, debug=True)
+            board.connect(timeout_s=BOARD_CONNECT_S, debug=True)
         except GcsError:
             board.close(release=False)
             raise
@@ -225,15 +225,14 @@ def open_board(
         silent_timeout_s=cfg.board.silent_timeout_s,
         source_system=cfg.sysid,
         source_component=COMPID,
-        heartbeat_hz=1.0,
+        heartbeat_hz=COMPANION_HEARTBEAT_HZ,
         signing_key=signing_key,
-        record=record,
     )
     flow = Px4FlowReader(None, clock)
     mb.add_listener("OPTICAL_FLOW", flow.feed)
     mb.px4flow = flow  # type: ignore[attr-defined]
     try:
-        mb.start_offboard(timeout_s=5.0)
+        mb.start_offboard(timeout_s=OFFBOARD_START_S)
     except GcsError:
         mb.close()
         raise
@@ -365,7 +364,7 @@ def run_onboard(
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(clock.wall_time()))
     base = out_dir / f"{cfg.name}-{stamp}"
     keys = vehicle_key(cfg, out_dir)
-    tlog = TlogWriter(base.with_suffix(".tlog"), clock)
+    tlog = TlogWriter(base.with_suffix(".tlog"), clock, cfg.sysid, COMPID)
     exp = ExperimentLog(base.with_suffix(".csv"))
     opened: list[Any] = []
     det = make_detector(cfg)
@@ -378,7 +377,7 @@ def run_onboard(
         if first is None:
             raise LinkError(f"{cfg.camera.source}: no frame from the camera")
         if board is None:
-            board = open_board(cfg, clock, keys.key, record=tlog.write_packet)
+            board = open_board(cfg, clock, keys.key)
             opened.append(board)
         flow = None
         if cfg.px4flow.url:

@@ -1,4 +1,4 @@
-"""What the onboard loop holds (issue 6, item 4), and how the ground changes it.
+"""What the onboard loop holds, and how the ground changes it.
 
 Targets turn the estimate (:class:`gcs.onboard.estimator.Estimate`, frame O) into the control
 error of eq. (9) in the IMU frame I (:mod:`gcs.onboard.frames`):
@@ -61,6 +61,11 @@ from gcs.errors import UsageError
 from gcs.onboard.estimator import Estimate
 from gcs.onboard.frames import imu_to_odom, odom_to_imu
 
+DEFAULT_RELATIVE_M = (2.5, 0.0, 0.0)
+"""A pattern target's default desired pattern position, frame I [m] (2.5 m straight ahead)."""
+DEFAULT_PATH_SPEED_M_S = 0.5
+"""A path target's default speed along its waypoints [m/s]."""
+
 
 @dataclass(frozen=True)
 class Reference:
@@ -73,7 +78,7 @@ class Reference:
 @dataclass
 class PatternHold:
     pattern_id: int | None
-    relative_m: tuple[float, float, float] = (2.5, 0.0, 0.0)
+    relative_m: tuple[float, float, float] = DEFAULT_RELATIVE_M
     height_m: float | None = None
     moving: bool = False
     yaw_deg: float | None = None
@@ -137,7 +142,7 @@ class Trajectory:
     the first call; hovers at the last waypoint afterwards."""
 
     waypoints_m: list[tuple[float, float, float]]
-    speed_m_s: float = 0.5
+    speed_m_s: float = DEFAULT_PATH_SPEED_M_S
     yaw_deg: float | None = None
     t0: float | None = None
     _times: list[float] = field(default_factory=list)
@@ -243,7 +248,7 @@ def parse_target(spec: str) -> Target:
             raise UsageError(f"target {spec!r}: pattern ID must be an integer") from None
         if pid is not None and not 0 <= pid < 71:
             raise UsageError(f"target {spec!r}: pattern ID must be 0..70")
-        rel = _vec3(rel_text, spec) if rel_text else (2.5, 0.0, 0.0)
+        rel = _vec3(rel_text, spec) if rel_text else DEFAULT_RELATIVE_M
         height, moving, yaw, ff = None, False, None, True
         for o in opts:
             if o == "moving":
@@ -267,7 +272,7 @@ def parse_target(spec: str) -> Target:
         body, _, speed_text = rest.partition("@")
         pts = [_vec3(p, spec) for p in body.split(";") if p]
         try:
-            speed = float(speed_text) if speed_text else 0.5
+            speed = float(speed_text) if speed_text else DEFAULT_PATH_SPEED_M_S
         except ValueError:
             raise UsageError(f"target {spec!r}: bad speed {speed_text!r}") from None
         return Trajectory(pts, speed, yaw)

@@ -23,7 +23,7 @@ def _gone(pid: int) -> bool:
     return not live_group_members(pid)
 
 
-def _check_run(man: dict, rows: list[dict], board: str) -> None:
+def _check_run(man: dict, rows: list[dict]) -> None:
     assert man["status"] == "completed", man["error"]
     run = Path(man["run_dir"])
     for p in ("run.json", "scenario.toml", "sim/truth.csv", "sim/endpoints.json"):
@@ -44,12 +44,7 @@ def _check_run(man: dict, rows: list[dict], board: str) -> None:
     types = set()
     while (m := t.recv_match()) is not None:
         types.add(m.get_type())
-    # what the onboard sent, and the board's telemetry as received (MAVLink autopilot) or the
-    # PX4Flow's frames (MikroKopter: the board itself speaks its own protocol)
-    got = (
-        {"ATTITUDE", "DISTANCE_SENSOR", "OPTICAL_FLOW"} if board == "mavlink" else {"OPTICAL_FLOW"}
-    )
-    assert {"HEARTBEAT", "LANDING_TARGET", "LOCAL_POSITION_NED"} | got <= types
+    assert {"HEARTBEAT", "LANDING_TARGET", "ATTITUDE_TARGET"} <= types
 
 
 @pytest.mark.timeout(240)  # ~20 s; more if numba recompiles after a kernel edit
@@ -62,7 +57,7 @@ def test_hover_1mav_processes_mavlink(tmp_path):
         run_dir=tmp_path / "run",
         **FAST,
     )
-    _check_run(man, rows, "mavlink")
+    _check_run(man, rows)
     assert man["spec"]["board"] == "mavlink" and rows[0]["mode"] == "processes (mavlink)"
 
 
@@ -76,7 +71,7 @@ def test_hover_1mav_processes_mikrokopter(tmp_path):
         run_dir=tmp_path / "run",
         **FAST,
     )
-    _check_run(man, rows, "mikrokopter")
+    _check_run(man, rows)
     eps = {e["kind"] for e in man["sim"]["endpoints"]}
     assert {"flightctrl", "px4flow", "camera"} <= eps
 
