@@ -400,7 +400,9 @@ class OnboardConfig(_Model):
     )
     log_dir: OutputPath = Field(Path("logs"), description="Folder for .tlog and CSV logs.")
     param_encoding: Literal["cast", "bytewise"] = Field(
-        "cast", description="Integer parameter encoding announced to the ground (PARAMETERS.md)."
+        "bytewise",
+        description="Integer parameter encoding of component 191 for every peer, announced in "
+        "AUTOPILOT_VERSION: bytewise as PX4 (PARAMETERS.md); cast for a C-cast-only ground.",
     )
 
 

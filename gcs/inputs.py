@@ -46,7 +46,7 @@ LIMITS: dict[str, int] = {
     "video": 64 * GiB,  # streamed by OpenCV, never loaded whole
     "log": 16 * GiB,  # CSV / tlog flight logs, streamed row by row
     "json": 16 * MiB,  # endpoint, manifest and report side files
-    "firmware": 16 * MiB,  # Intel HEX / .px4 images (gcs.links.firmware holds its own limit)
+    "firmware": 64 * MiB,  # Intel HEX / .px4 images (gcs.links.firmware.MAX_FILE_BYTES)
 }
 """Largest file accepted per kind [bytes]."""
 

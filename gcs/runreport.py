@@ -334,20 +334,21 @@ def _camera_offset(run: Run, name: str) -> np.ndarray | None:
     return None
 
 
-def target_distance(run: Run, v: VehicleLog) -> float | None:
-    """The camera-to-pattern distance a pattern follower is asked to hold [m]: its target
-    offset (pattern seen from the *body origin*, frame I) minus the camera's mount position —
-    a follower holding a 2.5 m offset with its camera 0.12 m ahead sees the pattern at ~2.40 m."""
+def target_distance(run: Run, v: VehicleLog) -> tuple[int | None, float | None]:
+    """(pattern ID, camera-to-pattern distance [m]) a pattern follower is asked to hold: its
+    target offset (pattern seen from the *body origin*, frame I) minus the camera's mount
+    position — a follower holding a 2.5 m offset with its camera 0.12 m ahead sees the pattern
+    at ~2.40 m.  (None, None) for other targets."""
     from gcs.onboard.targets import PatternHold, parse_target
 
     spec = _targets(run).get(v.name, (None, None))[0]
     cam = _camera_offset(run, v.name)
     if not spec or cam is None:
-        return None
+        return None, None
     tgt = parse_target(spec)
     if not isinstance(tgt, PatternHold):
-        return None
-    return float(np.linalg.norm(np.asarray(tgt.relative_m, dtype=float) - cam))
+        return None, None
+    return tgt.pattern_id, float(np.linalg.norm(np.asarray(tgt.relative_m, dtype=float) - cam))
 
 
 def relative_distances(run: Run, v: VehicleLog) -> dict[str, Any] | None:
@@ -355,7 +356,7 @@ def relative_distances(run: Run, v: VehicleLog) -> dict[str, Any] | None:
     capture time (``t``: mission time [s]); the truth is evaluated at the frame's own
     (simulated) capture time, the seen pattern found by its ID, or — an unread ID, or no
     scenario — by the candidate whose true distance matches the camera's best (median over the
-    run, < 0.5 m).  ``target``: :func:`target_distance`."""
+    run, < 0.5 m).  ``follow_id``, ``target``: :func:`target_distance`."""
     if not v.has("det_x_cam_m"):
         return None
     cam = np.sqrt(v.col("det_x_cam_m") ** 2 + v.col("det_y_cam_m") ** 2 + v.col("det_z_cam_m") ** 2)
@@ -395,8 +396,9 @@ def relative_distances(run: Run, v: VehicleLog) -> dict[str, Any] | None:
                 pool = [pool[int(np.argmin(errs))]]
             truth[sel] = pool[0][sel]
     t_m = mission_time(run, v, t_cap)
-    return {"t": t_m, "camera": cam, "truth": truth, "id": ids,
-            "target": target_distance(run, v)}  # fmt: skip
+    follow, target = target_distance(run, v)
+    return {"t": t_m, "camera": cam, "truth": truth, "id": ids, "follow_id": follow,
+            "target": target}  # fmt: skip
 
 
 def formation(run: Run) -> list[dict[str, Any]]:
@@ -611,21 +613,23 @@ def fig_trajectories(run: Run) -> Any:
 
 def fig_distances(run: Run, dists: list[tuple[VehicleLog, dict[str, Any]]]) -> Any:
     """Per vehicle that saw patterns: camera distance, true distance and target distance over
-    mission time (as the paper's Fig. 19/21)."""
+    mission time (as the paper's Fig. 19/21); a follower's panel shows the pattern it follows."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(len(dists), 1, figsize=(8, 2.6 * len(dists)), squeeze=False,
                              sharex=True)  # fmt: skip
     for ax, (v, d) in zip(axes[:, 0], dists, strict=True):
-        ax.plot(d["t"], d["camera"], ".", ms=2, label="camera distance")
-        if np.isfinite(d["truth"]).any():
-            ax.plot(d["t"], d["truth"], "-", lw=1, color="k", label="true distance")
+        sel = np.ones(d["t"].shape, bool) if d["follow_id"] is None else d["id"] == d["follow_id"]
+        t, truth = d["t"][sel], d["truth"][sel]
+        ax.plot(t, d["camera"][sel], ".", ms=2, label="camera distance")
+        if np.isfinite(truth).any():
+            ax.plot(t, truth, "-", lw=1, color="k", label="true distance")
         else:
             ax.plot([], [], "-", color="k", label="true distance (no ground truth)")
         if d["target"] is not None:
             ax.axhline(d["target"], ls="--", color="tab:red", lw=1,
                        label=f"target distance {d['target']:.2f} m")  # fmt: skip
-            title = f"{v.name}: distance to the pattern it follows"
+            title = f"{v.name}: distance to the pattern it follows (ID {d['follow_id']})"
         else:
             title = f"{v.name}: distance to the patterns it sees (no distance target)"
         ax.set_ylabel("distance [m]")

@@ -295,7 +295,7 @@ def _view(gs: Any, mon: Monitor, vehicles: list, t_flight: float, duration: floa
             ",".join("?" if i == 255 else str(i) for i in sorted(seen)) or "—",
             "—" if dist is None else f"{dist:.2f}",
             "—" if sn.get("err_m") is None else f"{sn['err_m']:.2f}",
-            (sn.get("text") or "")[:40],
+            (sn.get("text") or "")[:150],
         ])  # fmt: skip
         if st is not None and st.position_ned_m is not None:
             strip_pos.append((p0[0] + st.position_ned_m[0], "LF"[k > 0] + (str(k) if k else "")))
@@ -545,14 +545,18 @@ def demo(
     if json_out:
         print_json(result)
     else:
-        for r in formation:
-            if r["mean_error_m"] is None:
-                continue
-            console.print(
-                f"{r['vehicle']} ({r['role']}): true error mean {r['mean_error_m']:.3f} m, "
-                f"std {r['std_m']:.3f} m, max {r['max_error_m']:.3f} m over {r['samples']} samples",
-                highlight=False,
-            )
+        from gcs.cli.tables import Col, print_table
+
+        rows = [[r["vehicle"], r["role"], f"{r['mean_error_m']:.3f}", f"{r['std_m']:.3f}",
+                 f"{r['max_error_m']:.3f}", str(r["samples"])]
+                for r in formation if r["mean_error_m"] is not None]  # fmt: skip
+        if rows:
+            print_table(
+                ["vehicle", "role", *(Col(c, "right") for c in ("mean m", "std m", "max m",
+                                                                 "samples"))],
+                rows,
+                title="true error (distance from the equilibrium, on the simulator's truth)",
+            )  # fmt: skip
         console.print(f"report: {run_dir / 'report.md'}", highlight=False)
     for pr in problems:
         err_console.print(f"[bold red]error:[/] {pr}", highlight=False)

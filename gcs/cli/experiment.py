@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from gcs.cli import experiment_hover
+from gcs.cli import experiment_hover, experiment_sysid
 from gcs.cli.common import console, err_console, print_json
 from gcs.cli.progress import progress
 from gcs.cli.tables import print_rich_table
@@ -172,3 +172,4 @@ def sensor_model(
 
 
 experiment_hover.register(app)  # `gcs experiment hover`
+experiment_sysid.register(app)  # `gcs experiment sysid`

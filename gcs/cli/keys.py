@@ -5,7 +5,8 @@ Keys live in ``--keys DIR`` (default ``$GCS_KEYS_DIR`` or ``~/.config/gcs/keys``
 command signs what it sends to that vehicle and ignores its unsigned traffic.
 
 ``install`` sends SETUP_SIGNING (listening to the vehicle's unsigned traffic meanwhile) and
-succeeds only when a heartbeat signed with the new key arrives.  The simulator takes the same
+succeeds only when every component heard (autopilot, onboard computer) sends a heartbeat signed
+with the new key.  The simulator takes the same
 folder: ``gcs sim --signing-keys DIR``.
 """
 

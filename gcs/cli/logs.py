@@ -105,7 +105,7 @@ def list_runs(
         [
             [
                 r["run"],
-                ", ".join(r["vehicles"]) or r.get("problem", "—"),
+                ", ".join(r["vehicles"]) or ("no CSV logs" if "problem" in r else "—"),
                 "—" if r["duration_s"] is None else f"{r['duration_s']:.1f}",
                 str(r["tlogs"]),
                 r["scenario"] or "—",

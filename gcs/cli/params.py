@@ -1,9 +1,12 @@
-"""``gcs params list|get|set|diff|save|load``: vehicle parameters, per vehicle or ``--all``.
+"""``gcs params list|get|set|diff|save|load|show``: vehicle parameters, per vehicle or ``--all``.
 
 Downloads from several vehicles run concurrently.  Every write is verified by its echo and a
 read back; ``--persist`` then sends MAV_CMD_PREFLIGHT_STORAGE.  Files are QGroundControl
 parameter files (``sysid compid name value type``, tab separated; ``save --all`` writes every
 vehicle into one file) or MAVProxy files (``NAME VALUE``) when reading.
+
+Values are checked against the parameter's metadata (:mod:`gcs.links.mav.metadata`: range,
+finite, float32) before anything is sent; ``show`` prints that metadata.
 
 Exit codes: 0 ok; 1 a vehicle failed (any vehicle, with ``--all``; each is reported); for
 ``diff``, 1 also when differences were found (as diff(1)); 2 bad input.
@@ -23,7 +26,7 @@ from gcs.cli.tables import Col, print_table
 from gcs.errors import DataError, UsageError
 
 app = typer.Typer(
-    no_args_is_help=True, help="Vehicle parameters: list, get, set, diff, save, load."
+    no_args_is_help=True, help="Vehicle parameters: list, get, set, diff, save, load, show."
 )
 
 ComponentOpt = typer.Option(
@@ -181,6 +184,17 @@ def _parse_value(text: str) -> int | float:
         raise UsageError(f"value must be a number, got {text!r}") from None
 
 
+def _check_values(where: str, values: list[tuple[str, float]], component: int) -> None:
+    """UsageError ``where: NAME value outside [min, max] unit`` for the first refused value."""
+    from gcs.links.mav import metadata
+
+    comp = component if component in metadata.BY_COMPONENT else None
+    for name, value in values:
+        why = metadata.check(name, value, comp)
+        if why is not None:
+            raise UsageError(f"{where}: {why}")
+
+
 def _write(
     gs: Any,
     s: int,
@@ -266,6 +280,7 @@ def set_(
     from concurrent.futures import ThreadPoolExecutor
 
     val = _parse_value(value)
+    _check_values("params set", [(name, val)], component)
     with gc.station(connect, keys, param_encoding=_enc(encoding)) as gs:
         targets, missing = gc.choose(gs, sysid, all_, wait, strict=False)
         with ThreadPoolExecutor(max_workers=max(1, min(32, len(targets)))) as ex:
@@ -350,6 +365,9 @@ def diff(
     from gcs.links.mav.params import same_value as _same_value
 
     rows = _read_file(file)
+    for r in rows:
+        if r.component in (None, component):
+            _check_values(f"{file}:{r.line}", [(r.name, r.value)], component)
     with gc.station(connect, keys, param_encoding=_enc(encoding)) as gs:
         targets, missing = gc.choose(gs, sysid, all_, wait, strict=False)
         ok, failed = _download(gs, targets, component, 5.0)
@@ -409,6 +427,9 @@ def load(
     from gcs.links.mav.params import same_value as _same_value
 
     rows = _read_file(file)
+    for r in rows:
+        if r.component in (None, component):
+            _check_values(f"{file}:{r.line}", [(r.name, r.value)], component)
     with gc.station(connect, keys, param_encoding=_enc(encoding)) as gs:
         targets, missing = gc.choose(gs, sysid, all_, wait, strict=False)
         ok, failed = _download(gs, targets, component, 5.0)
@@ -432,3 +453,37 @@ def load(
         if not results and s not in failed:
             err_console.print(f"vehicle {s}: already matches {file}")
     _fail_if(failed, "load")
+
+
+@app.command("show")
+def show(
+    names: list[str] = typer.Argument(..., help="Parameter names (or patterns: 'MPC_*')."),
+    component: int | None = typer.Option(
+        None, "--component", min=0, max=255, help="Only this component (1 autopilot, 191 onboard)."
+    ),
+    json_out: bool = gc.JsonOpt,
+) -> None:
+    """Print parameters' metadata: component, type, range, unit, description (no vehicle)."""
+    from gcs.links.mav import metadata
+
+    comps = [component] if component is not None else sorted(metadata.BY_COMPONENT)
+    found: list[tuple[int, Any]] = []
+    for want in names:
+        hits = [
+            (c, m)
+            for c in comps
+            for n, m in sorted(metadata.BY_COMPONENT.get(c, {}).items())
+            if fnmatch.fnmatchcase(n, want.upper())
+        ]
+        if not hits:
+            raise UsageError(f"params show: no metadata for {want} (gcs params show '*' lists all)")
+        found += [h for h in hits if h not in found]
+    if json_out:
+        print_json({"parameters": [{"component": c, **m.as_dict()} for c, m in found]})
+        return
+    for c, m in found:
+        console.print(
+            f"{m.name} (component {c}, {m.type_name}): {m.range_text()}  {m.description}",
+            highlight=False,
+            soft_wrap=True,
+        )

@@ -150,6 +150,12 @@ def configure(
     cfg = load_vehicle(vehicle_file)
     target = sysid if sysid is not None else cfg.sysid
     wanted = config_to_params(cfg)
+    from gcs.links.mav import metadata
+
+    for name, (d, value) in wanted.items():  # refused before anything is sent
+        why = metadata.check(name, value, d.component)
+        if why is not None:
+            raise UsageError(f"{vehicle_file}: {why}")
     comps = sorted({d.component for d, _ in wanted.values()})
     rows: dict[str, dict[str, Any]] = {}
     with gc.station(connect, keys) as gs:

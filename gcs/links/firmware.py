@@ -92,21 +92,11 @@ def _fail(path: str | Path, reason: str) -> DataError:
 
 
 def _read_bytes(path: str | Path) -> bytes:
-    p = Path(path)
-    try:
-        size = p.stat().st_size
-    except FileNotFoundError:
-        raise _fail(path, "no such file") from None
-    except OSError as e:
-        raise _fail(path, f"cannot read ({e.strerror or e})") from None
-    if not p.is_file():
-        raise _fail(path, "not a regular file")
-    if size > MAX_FILE_BYTES:
-        raise _fail(path, f"file is {size} bytes, larger than any firmware ({MAX_FILE_BYTES})")
-    try:
-        return p.read_bytes()
-    except OSError as e:
-        raise _fail(path, f"cannot read ({e.strerror or e})") from None
+    """The firmware file through the input gate (gcs.inputs: a regular file of at most
+    MAX_FILE_BYTES, never more read); DataError ``FILE: reason``."""
+    from gcs.inputs import read_bytes
+
+    return read_bytes(path, "firmware")
 
 
 # --------------------------------------------------------------------------------------------

@@ -148,7 +148,7 @@ class MavlinkBoard:
     loop that sends faster (the onboard loop at the camera rate) is not doubled by re-sends.
     A reader thread keeps the latest ATTITUDE / DISTANCE_SENSOR / SYS_STATUS / HEARTBEAT;
     :meth:`add_listener` hands other messages of the autopilot (e.g. the PX4Flow's forwarded
-    OPTICAL_FLOW) to a callback.  :meth:`start_offboard` is the acknowledged start of a
+    OPTICAL_FLOW) to a callback; ``record`` gets every frame received, as it arrived (a .tlog).  :meth:`start_offboard` is the acknowledged start of a
     companion computer (level setpoints streaming, OFFBOARD, arm).  With ``heartbeat_hz`` the
     board also sends HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) as ``source_component``.
     ``telemetry().time_s`` is the receive time of the last ATTITUDE (else of the last message).
@@ -167,6 +167,7 @@ class MavlinkBoard:
         source_system: int = 255,
         source_component: int = 190,
         heartbeat_hz: float = 0.0,
+        record: Callable[[bytes], None] | None = None,
     ) -> None:
         self.conn = (
             connect(
@@ -181,6 +182,7 @@ class MavlinkBoard:
         self.url = url_or_conn if isinstance(url_or_conn, str) else "MAVLink connection"
         self.heartbeat_s = 1.0 / heartbeat_hz if heartbeat_hz > 0 else 0.0
         self._listeners: dict[str, list[Callable[[Any], None]]] = {}
+        self.record = record
         self._att_t: float | None = None
         self.sent = 0
         self.mv = dialect()
@@ -208,7 +210,11 @@ class MavlinkBoard:
                 m = self.conn.recv_match(blocking=True, timeout=0.1)
             except Exception:
                 continue
-            if m is None or m.get_srcSystem() != self.target[0]:
+            if m is None or m.get_type() == "BAD_DATA":
+                continue
+            if self.record is not None:
+                self.record(m.get_msgbuf())
+            if m.get_srcSystem() != self.target[0]:
                 continue
             t = m.get_type()
             with self._lock:

@@ -1,11 +1,16 @@
 """Run logs of the onboard process (issue 6, item 7).
 
 * :class:`TlogWriter` — a MAVLink telemetry log in pymavlink's ``.tlog`` format: for each
-  message an 8-byte big-endian time stamp (POSIX microseconds, from the run's Clock
-  ``wall_time()``) followed by the raw MAVLink packet.  ``mavlogdump.py``,
-  ``mavutil.mavlink_connection(path)`` and MAVExplorer read it.  Every message the process sends
-  to the ground is written, plus the setpoints (ATTITUDE_TARGET) and the board/PX4Flow samples
-  it used (ATTITUDE, OPTICAL_FLOW, DISTANCE_SENSOR), each encoded by pymavlink.
+  frame an 8-byte big-endian time stamp (POSIX microseconds, from the run's Clock
+  ``wall_time()``) followed by the raw MAVLink frame.  ``mavlogdump.py``, ``mavloss.py``,
+  ``mavutil.mavlink_connection(path)`` and MAVExplorer read it.  It holds frames exactly as they
+  went over a link — never re-encoded: every frame the process sent to and received from the
+  ground (sent ones as packed by the ground link's one encoder, so the sequence numbers are
+  the link's), every frame received from a MAVLink autopilot (ATTITUDE, DISTANCE_SENSOR,
+  OPTICAL_FLOW, SYS_STATUS, HEARTBEAT, COMMAND_ACK, …) and from a PX4Flow on its own port.
+  What the process sends to its autopilot (SET_ATTITUDE_TARGET, its commands) is not in it:
+  those frames carry the same system and component ids as the ground link's but the autopilot
+  link's sequence numbers, which would read as losses; the setpoints are the CSV's ``sp_*``.
 * :class:`ExperimentLog` — a columnar CSV, one row per control step, columns :data:`COLUMNS`
   (SI units, frames in the names: ``_cam`` camera optical, ``_o`` odometry frame O, ``_i`` IMU
   frame I, ``truth_*`` world NED).  ``t_s`` is the control step's time on the run's clock;
@@ -23,6 +28,7 @@ from __future__ import annotations
 import csv
 import math
 import struct
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -149,29 +155,24 @@ def read_experiment_log(path: str | Path) -> dict[str, list[float]]:
 class TlogWriter:
     """Append pymavlink messages to a .tlog with Clock time stamps (module docstring)."""
 
-    def __init__(self, path: str | Path, clock: Clock, sysid: int, compid: int) -> None:
-        from pymavlink.dialects.v20 import common as mavlink
-
+    def __init__(self, path: str | Path, clock: Clock) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.clock = clock
         self._f = self.path.open("wb")
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.mav.robust_parsing = True
+        self._lock = threading.Lock()  # a board's reader thread writes too
         self.count = 0
 
     def write_packet(self, buf: bytes, wall_time_s: float | None = None) -> None:
-        """Write an already packed MAVLink packet (e.g. one received from the board)."""
+        """Write one MAVLink frame as it was sent or received."""
         t = self.clock.wall_time() if wall_time_s is None else wall_time_s
-        self._f.write(struct.pack(">Q", int(t * 1e6)) + bytes(buf))
-        self.count += 1
-
-    def write(self, msg: Any) -> bytes:
-        """Pack ``msg`` (a pymavlink message object) with this writer's ids and log it."""
-        buf = msg.pack(self.mav)
-        self.write_packet(buf)
-        return buf
+        with self._lock:
+            if self._f.closed:
+                return
+            self._f.write(struct.pack(">Q", int(t * 1e6)) + bytes(buf))
+            self.count += 1
 
     def close(self) -> None:
-        if not self._f.closed:
-            self._f.close()
+        with self._lock:
+            if not self._f.closed:
+                self._f.close()

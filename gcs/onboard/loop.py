@@ -38,7 +38,6 @@ import numpy as np
 
 from gcs.clock import Clock
 from gcs.config import FailsafeConfig, VehicleConfig
-from gcs.geometry import quat_from_euler
 from gcs.onboard.camera_frame import Frame
 from gcs.onboard.controller import ControlOutput, PositionController
 from gcs.onboard.estimator import Estimate, EstimatorParams, RelativeEstimator
@@ -743,20 +742,6 @@ class OnboardLoop:
                 r.landing_target(t, used.pattern_id, p_b, used.distance_m)
             err = out.error_m if out is not None else (math.nan,) * 3
             r.status(t, est, err, sp.thrust if sp is not None else math.nan)
-            if sp is not None:
-                m = r.m
-                q = quat_from_euler(sp.roll_rad, sp.pitch_rad, 0.0)
-                r.log_only(
-                    m.MAVLink_attitude_target_message(
-                        int(t * 1000) & 0xFFFFFFFF,
-                        0b00000011,
-                        q,
-                        0.0,
-                        0.0,
-                        sp.yaw_rate_rad_s,
-                        sp.thrust,
-                    )
-                )
         self._n_trans = len(self.fs.transitions)
         self._n_ground = len(self.fs.ground_events)
         if self.exp_log is None:

@@ -12,14 +12,14 @@ MAVLink (to the vehicle's system id, component 191 or 0), through
 * ``PARAM_REQUEST_LIST`` → one ``PARAM_VALUE`` per parameter (index = the table's order);
   ``PARAM_REQUEST_READ`` by name or index; ``PARAM_SET`` → the ``PARAM_VALUE`` echo with the
   value now held (a refused value echoes the old one, plus a STATUSTEXT with the reason).
-* Integer parameters (``PAT_ID``, ``FLOW_MIN_Q``, MAV_PARAM_TYPE_INT32): the process announces
-  its encoding in ``AUTOPILOT_VERSION`` (answered to MAV_CMD_REQUEST_MESSAGE 148 and
-  MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES 520) as MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST or
-  _BYTEWISE (``onboard.param_encoding``, default ``cast``).  An incoming integer is decoded
-  from whichever encoding it is unambiguously in (an integral float = cast; a NaN, denormal or
-  non-integral float = the int32's bytes); a peer that wrote bytewise (MAVSDK always does) gets
-  its answers bytewise from then on (decided per peer system/component, as
-  /work/shared/notes/mavsdk4.md advises).
+* The protocol is :class:`gcs.links.mav.param_server.ParamServer` (PX4's refusals: PARAM_ERROR
+  for an unknown name, PARAM_ERROR plus the echo of the old value for a refused value).
+* Integer parameters (``PAT_ID``, ``FLOW_MIN_Q``, MAV_PARAM_TYPE_INT32) travel in one encoding
+  for every peer, as on PX4: bytewise (``onboard.param_encoding``, default ``bytewise``; ``cast``
+  for a ground that only speaks C-cast), announced in ``AUTOPILOT_VERSION`` (answered to
+  MAV_CMD_REQUEST_MESSAGE 148 and MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES 520) as
+  MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE or _C_CAST; the codec is
+  :mod:`gcs.links.mav.params`.
 * ``MAV_CMD_PREFLIGHT_STORAGE`` (245): param1 = 1 writes every value to the parameter file,
   0 reloads it, 2 resets to the vehicle file's values (not written until a 1); acknowledged
   ACCEPTED (FAILED if the file cannot be written, with a STATUSTEXT).
@@ -40,7 +40,8 @@ state machine (``FS_DET_HOLD`` also into the estimator's validity window, ``FS_G
 the relay), ``FLOW_MIN_Q`` into the estimator.  ``PAT_*``, ``CAM_FPS`` and ``CTL_RATE`` are
 stored and take effect at the next start (the detector is built for one pattern size; the
 loop's rate is fixed when it starts) — a STATUSTEXT says so.  Each value is checked against
-its config field's limits (a refused value is not stored); a combination that breaks a
+its metadata range (:mod:`gcs.links.mav.metadata`) and its config field's limits (a refused
+value is not stored); a combination that breaks a
 cross-field rule (``thrust_min < thrust_max``, ``detection_hold_s <= detection_land_s``) is
 stored but applied only once the section is consistent again, so the one-by-one writes of
 ``configure`` in table order always go through.
@@ -51,12 +52,14 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import struct
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from pydantic import TypeAdapter, ValidationError
 
+from gcs.links.mav import metadata
+from gcs.links.mav.param_server import ParamServer
+from gcs.links.mav.params import ParamEncoding, encode_param
 from gcs.paramdefs import (
     INT32,
     ONBOARD,
@@ -79,7 +82,7 @@ CAP_MAVLINK2 = 8192  # MAV_PROTOCOL_CAPABILITY_MAVLINK2
 CAP_BYTEWISE = 16  # MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
 CAP_C_CAST = 1 << 17  # MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
 
-Encoding = Literal["cast", "bytewise"]
+Encoding = ParamEncoding
 
 LIVE_SECTIONS = ("controller", "failsafe", "px4flow")
 RESTART_NAMES = frozenset({"CTL_RATE", "PAT_ID", "PAT_D_OUT", "PAT_D_IN", "CAM_FPS"})
@@ -99,26 +102,8 @@ def param_file(log_dir: Path, name: str) -> Path:
 
 
 def encode_int(value: int, encoding: Encoding) -> float:
-    """The PARAM_VALUE float of an INT32 ``value``: a plain conversion or its bytes."""
-    if encoding == "cast":
-        return float(value)
-    return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-
-
-def decode_int(fvalue: float) -> tuple[int, Encoding | None] | None:
-    """(value, encoding seen) of an INT32 PARAM_SET float; None if it is neither encoding.
-
-    An integral float is cast-encoded (0 is the same in both: encoding None); anything else
-    (NaN, ±inf, a denormal or non-integral float) is taken as the int32's bytes.  Exact for
-    bytewise values in -2**22 .. 0x3F7FFFFF (the integer bits of larger ones form integral
-    floats; those below -2**22 are signalling NaNs that a float conversion quiets) and cast
-    values up to 2**24 — every table range is far inside.
-    """
-    if fvalue == 0.0:
-        return 0, None
-    if math.isfinite(fvalue) and float(fvalue).is_integer():
-        return (int(fvalue), "cast") if abs(fvalue) < 2**31 else None
-    return struct.unpack("<i", struct.pack("<f", fvalue))[0], "bytewise"
+    """The PARAM_VALUE float of an INT32 ``value`` (:func:`gcs.links.mav.params.encode_param`)."""
+    return encode_param(int(value), INT32, encoding)
 
 
 # ------------------------------------------------------------------------------ config fields
@@ -158,7 +143,7 @@ class OnboardParams:
         self.targets = targets
         self.path = Path(path) if path is not None else None
         onboard = getattr(cfg, "onboard", None)
-        self.encoding: Encoding = encoding or getattr(onboard, "param_encoding", "cast")
+        self.encoding: Encoding = encoding or getattr(onboard, "param_encoding", "bytewise")
         self.defaults: dict[str, int | float] = {
             n: v for n, (_, v) in config_to_params(cfg).items() if n in BY_NAME and ":" not in
             BY_NAME[n].field
@@ -166,7 +151,6 @@ class OnboardParams:
         self.values: dict[str, int | float] = dict(self.defaults)
         self.loop: Any = None
         self.relay: Any = None
-        self._peer_encoding: dict[tuple[int, int], Encoding] = {}
         self.restored: list[str] = []
         """Names whose stored value differed from the vehicle file at start."""
         self.corrupt: str | None = None
@@ -254,6 +238,9 @@ class OnboardParams:
             return value, f"no parameter {name}"
         if not math.isfinite(value):
             return value, f"{name}: value must be finite"
+        outside = metadata.check(name, value, ONBOARD)  # the range shown by gcs params show
+        if outside is not None:
+            return value, outside
         if d.type == INT32:
             if not float(value).is_integer():
                 return value, f"{name}: integer parameter"
@@ -365,22 +352,23 @@ class OnboardParams:
 
     # ---- MAVLink ---------------------------------------------------------------------------
 
-    def _encoding_for(self, msg: Any) -> Encoding:
-        peer = (msg.get_srcSystem(), msg.get_srcComponent()) if msg is not None else None
-        return self._peer_encoding.get(peer, self.encoding) if peer else self.encoding
+    def type_of(self, name: str) -> int:
+        return BY_NAME[name].type
 
-    def param_value(self, relay: Any, name: str, encoding: Encoding | None = None) -> None:
-        d = BY_NAME[name]
-        names = self.names()
-        v = self.get(name)
-        m = relay.m
-        if d.type == INT32:
-            fv = encode_int(int(v), encoding or self.encoding)
-            ptype = m.MAV_PARAM_TYPE_INT32
-        else:
-            fv, ptype = float(v), m.MAV_PARAM_TYPE_REAL32
-        relay.send(m.MAVLink_param_value_message(name.encode(), fv, ptype, len(names),
-                                                 names.index(name)))  # fmt: skip
+    def server(self, relay: Any) -> ParamServer:
+        """The parameter protocol for this store over ``relay`` (built once per relay)."""
+        srv = getattr(self, "_server", None)
+        if srv is None or srv[0] is not relay:
+            p = ParamServer(
+                self, int(getattr(relay, "sysid", getattr(self.base_cfg, "sysid", 1))), ONBOARD,
+                lambda msg, _req: relay.send(msg), encoding=self.encoding,
+                on_refused=lambda why: relay.statustext(f"PARAM_SET {why}"[:50]),
+            )  # fmt: skip
+            srv = self._server = (relay, p)
+        return srv[1]
+
+    def param_value(self, relay: Any, name: str) -> None:
+        relay.send(self.server(relay).value_message(name))
 
     def autopilot_version(self, relay: Any) -> None:
         enc = CAP_BYTEWISE if self.encoding == "bytewise" else CAP_C_CAST
@@ -395,44 +383,15 @@ class OnboardParams:
         """Answer one message addressed to the onboard component; False if not ours."""
         m = relay.m
         kind = msg.get_type()
-        if kind == "PARAM_REQUEST_LIST":
-            enc = self._encoding_for(msg)
-            for name in self.names():
-                self.param_value(relay, name, enc)
-            return True
-        if kind == "PARAM_REQUEST_READ":
-            names = self.names()
-            name = _pid(msg.param_id)
-            if 0 <= msg.param_index < len(names):
-                name = names[msg.param_index]
-            if name in names:
-                self.param_value(relay, name, self._encoding_for(msg))
-            return True
         if kind == "PARAM_SET":
+            before = self.server(relay).refused
+            done = self.server(relay).handle(msg)
             name = _pid(msg.param_id)
-            if name not in BY_NAME:
-                return False  # not ours (the relay reports it)
-            d = BY_NAME[name]
-            value: float = float(msg.param_value)
-            enc = self._encoding_for(msg)
-            if d.type == INT32:
-                dec = decode_int(value)
-                if dec is None:
-                    relay.statustext(f"PARAM_SET {name}: not an integer")
-                    self.param_value(relay, name, enc)
-                    return True
-                ival, seen = dec
-                if seen is not None:
-                    enc = seen
-                    self._peer_encoding[(msg.get_srcSystem(), msg.get_srcComponent())] = seen
-                value = ival
-            why = self.set(name, value)
-            if why is not None:
-                relay.statustext(f"PARAM_SET {why}"[:50])
-            elif name in RESTART_NAMES:
+            if done and self.server(relay).refused == before and name in RESTART_NAMES:
                 relay.statustext(f"{name} stored: applies at next start", 6)
-            self.param_value(relay, name, enc)
-            return True
+            return done
+        if kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ"):
+            return self.server(relay).handle(msg)
         if kind == "COMMAND_LONG":
             cmd = msg.command
             if cmd == MAV_CMD_PREFLIGHT_STORAGE:
@@ -484,4 +443,4 @@ def _pid(raw: Any) -> str:
     return name.rstrip("\x00")
 
 
-__all__ = ["DEFS", "NAMES", "OnboardParams", "decode_int", "encode_int", "param_file"]
+__all__ = ["DEFS", "NAMES", "OnboardParams", "encode_int", "param_file"]

@@ -199,9 +199,15 @@ def vehicle_key(cfg: VehicleConfig, log_dir: Path) -> VehicleKey:
     return VehicleKey(cfg.sysid, COMPID, key, stored=log_dir / f"{cfg.name}.signing.key")
 
 
-def open_board(cfg: VehicleConfig, clock: Clock, signing_key: bytes | None = None) -> Any:
+def open_board(
+    cfg: VehicleConfig,
+    clock: Clock,
+    signing_key: bytes | None = None,
+    record: Callable[[bytes], None] | None = None,
+) -> Any:
     """Open (and start) the flight board named by ``cfg.board``; LinkError names the URL.
-    A MAVLink board signs with ``signing_key`` (the vehicle's key) and requires it.
+    A MAVLink board signs with ``signing_key`` (the vehicle's key) and requires it, and hands
+    every frame it receives to ``record`` (the .tlog).
 
     A MAVLink board gets a ``px4flow`` attribute: a :class:`Px4FlowReader` fed with the
     OPTICAL_FLOW messages the autopilot forwards."""
@@ -227,6 +233,7 @@ def open_board(cfg: VehicleConfig, clock: Clock, signing_key: bytes | None = Non
         source_component=COMPID,
         heartbeat_hz=COMPANION_HEARTBEAT_HZ,
         signing_key=signing_key,
+        record=record,
     )
     flow = Px4FlowReader(None, clock)
     mb.add_listener("OPTICAL_FLOW", flow.feed)
@@ -364,7 +371,7 @@ def run_onboard(
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(clock.wall_time()))
     base = out_dir / f"{cfg.name}-{stamp}"
     keys = vehicle_key(cfg, out_dir)
-    tlog = TlogWriter(base.with_suffix(".tlog"), clock, cfg.sysid, COMPID)
+    tlog = TlogWriter(base.with_suffix(".tlog"), clock)
     exp = ExperimentLog(base.with_suffix(".csv"))
     opened: list[Any] = []
     det = make_detector(cfg)
@@ -377,7 +384,7 @@ def run_onboard(
         if first is None:
             raise LinkError(f"{cfg.camera.source}: no frame from the camera")
         if board is None:
-            board = open_board(cfg, clock, keys.key)
+            board = open_board(cfg, clock, keys.key, record=tlog.write_packet)
             opened.append(board)
         flow = None
         if cfg.px4flow.url:

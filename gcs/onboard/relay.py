@@ -104,12 +104,6 @@ class GroundRelay:
             self.tlog.write_packet(buf)
         self.sent += 1
 
-    def log_only(self, msg: Any) -> None:
-        """Write a message to the .tlog without sending it (setpoints, sensor samples)."""
-        if self.tlog is not None:
-            buf = msg.pack(self._mav)
-            self.tlog.write_packet(buf)
-
     def heartbeat(self, mode: Mode) -> None:
         t = self.clock.now()
         if t < self._next_hb:

@@ -162,8 +162,6 @@ class CommandService(VehicleCore):
             msgid = int(p[0]) if math.isfinite(p[0]) else -1
             if msgid in self._producers():
                 result = R.MAV_RESULT_ACCEPTED
-                if msgid == R.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-                    self.bytewise_peers.add(self._peer_key(m))
                 after = lambda: self._produce(msgid, addr)  # noqa: E731
             elif msgid == R.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
                 result = R.MAV_RESULT_ACCEPTED
@@ -172,7 +170,6 @@ class CommandService(VehicleCore):
             else:
                 result = R.MAV_RESULT_UNSUPPORTED
         elif cmd == R.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self.bytewise_peers.add(self._peer_key(m))
             result = R.MAV_RESULT_ACCEPTED
             after = lambda: self._produce(R.MAVLINK_MSG_ID_AUTOPILOT_VERSION, addr)  # noqa: E731
         elif cmd == R.MAV_CMD_SET_MESSAGE_INTERVAL:

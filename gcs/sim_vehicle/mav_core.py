@@ -49,7 +49,6 @@ class VehicleOptions:
     signing_key: bytes | None = None
     key_file: Path | None = None
     setpoint_timeout_s: float = 0.5
-    param_encoding: str = "auto"  # auto | bytewise | c_cast
     control_rate_hz: float = 50.0
     rates_hz: dict[str, float] = field(default_factory=dict)
 
@@ -107,16 +106,6 @@ FIELD_NAME = b"FIELD"
 # ------------------------------------------------------------------------------------ endpoint
 
 
-class _Out:
-    """File-like sink for pymavlink's MAVLink.send (collects one packed frame)."""
-
-    def __init__(self) -> None:
-        self.buf = b""
-
-    def write(self, b: bytes) -> None:
-        self.buf = bytes(b)
-
-
 class VehicleCore:
     """The MAVLink endpoint of one simulated vehicle (the services' common state).
 
@@ -148,15 +137,16 @@ class VehicleCore:
         self.ap = SimAutopilot(world, index, self.params, opts)
         if self.params.corrupt:
             self.ap.status_texts.append((3, "params: stored file corrupt, kept aside; defaults"))
-        self.out = _Out()
         # signing timestamps follow the real clock (a peer refuses a new stream more than a
         # minute behind its own), not the simulated one, which slips under load
         self.keys = VehicleKey(opts.sysid, opts.compid, opts.signing_key, stored=opts.key_file)
         opts.signing_key = self.keys.key
-        self.mav = mv.MAVLink(self.out, srcSystem=opts.sysid, srcComponent=opts.compid)
+        self.mav = mv.MAVLink(None, srcSystem=opts.sysid, srcComponent=opts.compid)
         self.mav.robust_parsing = True
         self.keys.signer.attach(self.mav)
         self._parsers: dict[Addr, mv.MAVLink] = {}
+        self._tx_seq: dict[Addr, int] = {}
+        """The next sequence number per destination (:meth:`encode`)."""
         self.counters: dict[str, int] = {
             "rx_frames": 0,
             "rx_bad_frames": 0,
@@ -168,7 +158,6 @@ class VehicleCore:
             "rx_unknown": 0,
             "tx_frames": 0,
         }
-        self.bytewise_peers: set[tuple[int, int]] = set()
         self.intervals: dict[int, float] = {
             MSG_IDS[k]: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()
         }
@@ -209,22 +198,27 @@ class VehicleCore:
         return int(self.world.t * 1e6)
 
     def send(self, msg: Any, to: Addr | list[Addr] | None = None) -> None:
-        """Pack and send one message to ``to`` (a list: each of them, packed once) or to
-        every destination and peer."""
+        """Pack and send one message to ``to`` (a list: each of them) or to every destination
+        and peer, each with its own sequence number (:meth:`encode`)."""
         if self.silent:
             return
-        self.mav.send(msg)
+        dests = to if isinstance(to, list) else [to] if to is not None else self.targets()
         self.counters["tx_frames"] += 1
-        data = self.out.buf
-        if isinstance(to, list):
-            for a in to:
-                self._send_fn(data, a)
-            return
-        if to is not None:
-            self._send_fn(data, to)
-            return
-        for addr in self.targets():
-            self._send_fn(data, addr)
+        for addr in dests:
+            self._send_fn(self.encode(msg, addr), addr)
+
+    def encode(self, msg: Any, addr: Addr) -> bytes:
+        """``msg`` packed (and signed) for ``addr`` with that destination's next sequence
+        number: as PX4 numbers each MAVLink instance's frames, so a peer that was sent a
+        subset (its own message intervals) sees a gap only where a frame was lost."""
+        seq = self._tx_seq.get(addr, 0)
+        if seq == 0 and len(self._tx_seq) > 2 * len(self.destinations) + 2 * len(self.peers) + 8:
+            live = set(self.destinations) | set(self.peers)
+            self._tx_seq = {a: n for a, n in self._tx_seq.items() if a in live}
+        self.mav.seq = seq
+        buf = bytes(msg.pack(self.mav))
+        self._tx_seq[addr] = (seq + 1) % 256
+        return buf
 
     def targets(self) -> list[Addr]:
         out = list(self.destinations)

@@ -22,12 +22,10 @@ measured eq. (13) intensity (dimensionless, noise included) and ``time_boot_ms``
 *measurement* time of the sample (simulated ms since start, the clock of every other
 ``time_boot_ms``); lost samples (dropouts) send nothing.  ``rates_hz["FIELD"] = 0`` silences it.
 
-Parameter encoding (see /work/shared/notes/mavsdk4.md): AUTOPILOT_VERSION advertises
-``PARAM_ENCODE_BYTEWISE``; a peer that asked for AUTOPILOT_VERSION (as MAVSDK and QGC always do)
-gets integer parameters bytewise (the int32 bits in the float field), every other peer (plain
-pymavlink scripts) gets the C-cast float.  Incoming PARAM_SET values for integer parameters are
-decoded by value: an integral finite float is a C-cast, anything else (denormal, NaN) is the
-bytewise bit pattern.  ``param_encoding`` forces one encoding for all peers.
+Parameters (:mod:`gcs.sim_vehicle.mav_params`): as PX4, integers bytewise to every peer
+(AUTOPILOT_VERSION advertises ``PARAM_ENCODE_BYTEWISE``), values outside the metadata's range
+(:data:`gcs.sim_vehicle.px4_params.META`), NaN or infinite refused with PARAM_ERROR and the echo
+of the value kept.
 
 Message intervals per link (as PX4 keeps a stream set per MAVLink instance): the vehicle's
 streams run at ``DEFAULT_RATES_HZ`` / ``rates_hz`` for every peer; ``MAV_CMD_SET_MESSAGE_INTERVAL``
@@ -35,7 +33,8 @@ changes them *for the address it came from only* (interval -1: off, 0: back to t
 rate), and ``GET_MESSAGE_INTERVAL`` / ``REQUEST_MESSAGE(MESSAGE_INTERVAL)`` answer that link's
 interval.  So a companion computer on the vehicle's API link can turn off what it does not read
 (``gcs onboard`` does, docs/ONBOARD.md) without thinning the ground station's telemetry.  A
-message due for several peers is encoded once and sent to each.
+message due for several peers is encoded for each with that destination's own sequence number
+(as PX4 numbers each MAVLink instance's frames), so a peer sent a subset sees no false losses.
 
 Signing (:class:`gcs.links.signing.Signer`, the MAVLink 2 signing spec): with a 32-byte key,
 outgoing frames are signed and incoming frames must be signed with the key; one signer serves
@@ -68,7 +67,7 @@ from gcs.sim_vehicle.mav_core import DEFAULT_RATES_HZ, MSG_IDS, Addr, SendFn, Ve
 from gcs.sim_vehicle.mav_missions import MissionService
 from gcs.sim_vehicle.mav_params import ParamService
 from gcs.sim_vehicle.mav_telemetry import TelemetryService
-from gcs.sim_vehicle.px4_params import ParamStore, decode_param, default_params, encode_param
+from gcs.sim_vehicle.px4_params import META, ParamStore, decode_bits, default_params, encode_bits
 
 
 class MavlinkVehicle(CommandService, ParamService, MissionService, TelemetryService):
@@ -88,6 +87,7 @@ __all__ = [
     "AUTO_RTL",
     "AUTO_TAKEOFF",
     "DEFAULT_RATES_HZ",
+    "META",
     "MODE_NAMES",
     "MSG_IDS",
     "PX4_AUTO",
@@ -99,8 +99,8 @@ __all__ = [
     "SendFn",
     "SimAutopilot",
     "VehicleOptions",
-    "decode_param",
+    "decode_bits",
     "default_params",
-    "encode_param",
+    "encode_bits",
     "px4_custom_mode",
 ]

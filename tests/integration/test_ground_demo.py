@@ -20,15 +20,23 @@ from gcs.experiments.launch import live_group_members
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.timeout(180)
-def test_demo_headless(tmp_path):
-    out = tmp_path / "run"
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """One signed demo run shared by the module's tests: (run folder, the finished process)."""
+    tmp = tmp_path_factory.mktemp("demo")
+    out = tmp / "run"
     p = subprocess.run(
         [sys.executable, "-m", "gcs.cli.main", "demo", "--headless", "--duration", "14",
          "--every", "2", "--out", str(out), "--json", "--signing"],
         capture_output=True, text=True, timeout=170, cwd=ROOT,
-        env={**os.environ, "GCS_KEYS_DIR": str(tmp_path / "keys"), "COLUMNS": "200"},
+        env={**os.environ, "GCS_KEYS_DIR": str(tmp / "keys"), "COLUMNS": "200"},
     )  # fmt: skip
+    return out, p
+
+
+@pytest.mark.timeout(180)
+def test_demo_headless(demo_run):
+    out, p = demo_run
     assert "Traceback" not in p.stderr, p.stderr[-3000:]
     assert p.returncode == 0, p.stderr[-3000:]
     doc = json.loads(p.stdout)
@@ -106,3 +114,64 @@ def test_demo_headless_on_the_mikrokopter_board(tmp_path):
     rows = {r["vehicle"]: r for r in doc["vehicles"]}
     assert all(rows[f]["detection_rate"] > 0.5 for f in ("follower1", "follower2"))
     assert (out / "report.md").read_text().splitlines()[2].startswith("**")
+
+
+def _frame_count(tlog: Path) -> int:
+    """Frames in a .tlog, walked by their MAVLink 2 headers (8-byte time stamp, 0xFD, length,
+    incompat flags: 12 + length bytes, 13 more if signed) — independent of pymavlink."""
+    data, i, n = tlog.read_bytes(), 0, 0
+    while i < len(data):
+        i += 8
+        assert data[i] == 0xFD, f"{tlog}: no frame at byte {i}"
+        i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        n += 1
+    assert i == len(data)
+    return n
+
+
+def _tool(name: str, *args: str) -> str:
+    exe = Path(sys.executable).parent / name  # the scripts pymavlink installs beside python
+    if not exe.exists():
+        pytest.skip(f"{name} not installed with pymavlink")
+    p = subprocess.run([sys.executable, str(exe), *args], capture_output=True, text=True,
+                       timeout=120)  # fmt: skip
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr[-2000:]
+    return p.stdout
+
+
+@pytest.mark.timeout(180)
+def test_tlogs_read_by_pymavlink_tools(demo_run):
+    """The onboard tlogs of the run, judged by pymavlink's own tools: mavloss.py finds no loss
+    on a loss-free run (real sequence numbers: each frame logged as its encoder sent it),
+    mavlogdump.py reads every frame and finds the vehicle telemetry (ATTITUDE, OPTICAL_FLOW,
+    DISTANCE_SENSOR from the autopilot) beside what the onboard sent, mavflighttime.py and
+    mavsummarize.py run on them."""
+    out, p = demo_run
+    assert p.returncode == 0, p.stderr[-3000:]
+    tlogs = sorted(out.glob("*/*.tlog"))
+    assert len(tlogs) == 3
+    for tlog in tlogs:
+        n = _frame_count(tlog)
+        assert n > 500
+        loss = _tool("mavloss.py", str(tlog))
+        assert f"Total: {n} packets, 0 lost 0.0%" in loss, loss
+        sources = {tuple(int(x) for x in ln.split()[:2]) for ln in loss.splitlines()
+                   if ln.strip()[:1].isdigit()}  # fmt: skip
+        sysid = int(tlog.parent.name != "leader") + int(tlog.parent.name == "follower2") + 1
+        assert sources == {(sysid, 191), (sysid, 1), (255, 190)}, loss
+        dump = _tool("mavlogdump.py", str(tlog)).splitlines()
+        assert len(dump) == n
+        types = {ln.split(": ", 1)[1].split(" ", 1)[0] for ln in dump}
+        assert {
+            "ATTITUDE",
+            "OPTICAL_FLOW",
+            "DISTANCE_SENSOR",
+            "SYS_STATUS",
+            "HEARTBEAT",
+            "LANDING_TARGET",
+            "LOCAL_POSITION_NED",
+            "NAMED_VALUE_FLOAT",
+        } <= types, types
+        assert "Total time in air" in _tool("mavflighttime.py", str(tlog))
+        summary = _tool("mavsummarize.py", str(tlog))
+        assert "Num Flights" in summary and "Total time (mm:ss)" in summary

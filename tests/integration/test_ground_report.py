@@ -179,6 +179,8 @@ def _write_process_run(d: Path) -> None:
                 ts = t_frame + 100.0
                 dist = math.hypot(_leader_north(ts) - 0.12, 0.2, 0.27) + rng.normal(0, 0.005)
                 row.update(n_det=1, det_id=1, det_x_cam_m=0.0, det_y_cam_m=0.0, det_z_cam_m=dist)
+                if abs(t - 5.0) < 0.02:  # once, another vehicle's pattern far away
+                    row.update(det_id=7, det_z_cam_m=7.5)
             log.write(row)
         log.close()
 
@@ -237,6 +239,7 @@ def test_plots_take_their_scale_and_target_from_the_data(process_run):
     tgt = next(ln for lab, ln in by.items() if lab.startswith("target distance"))
     assert list(tgt.get_ydata()) == pytest.approx([2.395, 2.395], abs=1e-3)
     assert np.isfinite(by["true distance"].get_ydata()).sum() > 200
+    assert 7.5 not in list(by["camera distance"].get_ydata())  # only the followed pattern (ID 1)
     assert ax.get_xlabel() == "mission time [s]"
     fig = fig_errors(run)
     assert all(any(ln.get_label() == "target 0" for ln in a.get_lines()) for a in fig.axes)

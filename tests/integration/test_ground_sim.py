@@ -57,7 +57,7 @@ def test_against_simulator(sim, tmp_path, monkeypatch):
     assert p.returncode == 0, p.stderr
     rows = json.loads(p.stdout)["vehicles"]
     assert [r["sysid"] for r in rows] == [1, 2] and all(r["autopilot"] == 12 for r in rows)
-    # integer parameters in the simulator's encoding (it advertises bytewise to peers that ask)
+    # integer parameters bytewise, as PX4 sends them to every peer
     p = gcs("params", "get", "SYS_AUTOSTART", "MAV_SYS_ID", "--all", "--json", "--wait", "2.5", *c)
     assert p.returncode == 0, p.stderr
     vals = json.loads(p.stdout)["vehicles"]

@@ -23,7 +23,7 @@ def _gone(pid: int) -> bool:
     return not live_group_members(pid)
 
 
-def _check_run(man: dict, rows: list[dict]) -> None:
+def _check_run(man: dict, rows: list[dict], board: str) -> None:
     assert man["status"] == "completed", man["error"]
     run = Path(man["run_dir"])
     for p in ("run.json", "scenario.toml", "sim/truth.csv", "sim/endpoints.json"):
@@ -44,7 +44,12 @@ def _check_run(man: dict, rows: list[dict]) -> None:
     types = set()
     while (m := t.recv_match()) is not None:
         types.add(m.get_type())
-    assert {"HEARTBEAT", "LANDING_TARGET", "ATTITUDE_TARGET"} <= types
+    # what the onboard sent, and the board's telemetry as received (MAVLink autopilot) or the
+    # PX4Flow's frames (MikroKopter: the board itself speaks its own protocol)
+    got = (
+        {"ATTITUDE", "DISTANCE_SENSOR", "OPTICAL_FLOW"} if board == "mavlink" else {"OPTICAL_FLOW"}
+    )
+    assert {"HEARTBEAT", "LANDING_TARGET", "LOCAL_POSITION_NED"} | got <= types
 
 
 @pytest.mark.timeout(240)  # ~20 s; more if numba recompiles after a kernel edit
@@ -57,7 +62,7 @@ def test_hover_1mav_processes_mavlink(tmp_path):
         run_dir=tmp_path / "run",
         **FAST,
     )
-    _check_run(man, rows)
+    _check_run(man, rows, "mavlink")
     assert man["spec"]["board"] == "mavlink" and rows[0]["mode"] == "processes (mavlink)"
 
 
@@ -71,7 +76,7 @@ def test_hover_1mav_processes_mikrokopter(tmp_path):
         run_dir=tmp_path / "run",
         **FAST,
     )
-    _check_run(man, rows)
+    _check_run(man, rows, "mikrokopter")
     eps = {e["kind"] for e in man["sim"]["endpoints"]}
     assert {"flightctrl", "px4flow", "camera"} <= eps
 

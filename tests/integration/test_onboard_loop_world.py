@@ -148,10 +148,10 @@ def test_detection_loss_holds_then_lands_without_crash():
 
 def test_ground_link_lost_keeps_the_path_and_hovers_at_its_end(tmp_path):
     from gcs.onboard.logs import TlogWriter
-    from gcs.onboard.relay import COMPID, GroundRelay
+    from gcs.onboard.relay import GroundRelay
 
     def relay(clock, tm):
-        r = GroundRelay("", 1, clock, TlogWriter(tmp_path / "x.tlog", clock, 1, COMPID), tm)
+        r = GroundRelay("", 1, clock, TlogWriter(tmp_path / "x.tlog", clock), tm)
         r._last_gcs = 0.0  # a ground station was heard at t=0, then never again
         return r
 

@@ -38,7 +38,7 @@ def test_relay_reports_and_obeys_the_ground(tmp_path):
         f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
     )
     clock = SimClock()
-    tlog = TlogWriter(tmp_path / "run.tlog", clock, 7, COMPID)
+    tlog = TlogWriter(tmp_path / "run.tlog", clock)
     tm = TargetManager(OdometryHover())
     relay = GroundRelay(f"udpout:127.0.0.1:{port}", 7, clock, tlog, tm, lost_after_s=3.0)
     try:

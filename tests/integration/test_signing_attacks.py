@@ -127,14 +127,10 @@ def test_ground_refuses_forged_future_timestamp_and_replay(signed_sim):
     with contextlib.ExitStack() as stack:
         gs = stack.enter_context(GroundStation([f"udpin:127.0.0.1:{gport}"], keys={1: KEY}))
         gs.require([1], 15.0)
-        # capture one of the vehicle's signed frames on a listener of our own
-        spy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        stack.callback(spy.close)
-        spy.bind(("127.0.0.1", 0))
-        spy.settimeout(5.0)
-        v.destinations.append(spy.getsockname())
-        stack.callback(v.destinations.remove, spy.getsockname())
-        captured, _ = spy.recvfrom(2048)
+        # one of the vehicle's signed frames that the ground accepted
+        with gs.subscribe(["SYS_STATUS"], [1]) as q:
+            _, got = q.get(timeout=10.0)
+        captured = bytes(got.get_msgbuf())
         assert captured[2] & sg.IFLAG_SIGNED
         attacker = Attacker(("127.0.0.1", gport))
         stack.callback(attacker.close)
@@ -297,3 +293,104 @@ def test_onboard_board_commands_a_signed_autopilot(signed_sim):
         assert not v.ap.armed
     finally:
         wrong.close()
+
+
+def test_keys_install_keys_autopilot_and_onboard_together(tmp_path):
+    """SETUP_SIGNING from the ground reaches the simulated autopilot and the onboard process's
+    ground link (component 191, its own socket); install_key returns once both sent a heartbeat
+    signed with the new key; both keep it on disk; signed commands then reach the onboard and
+    unsigned ones no longer do."""
+    from gcs.clock import WallClock
+    from gcs.onboard.failsafe import Mode
+    from gcs.onboard.relay import COMPID, GroundRelay
+    from gcs.onboard.targets import OdometryHover, TargetManager
+
+    key = bytes(range(50, 82))
+    with _sim(tmp_path / "state") as (srv, _port, gport):
+        gs = GroundStation([f"udpin:127.0.0.1:{gport}"], keys={1: key}, accept_unsigned=[1])
+        obkeys = sg.VehicleKey(1, COMPID, None, stored=tmp_path / "ob" / "mav1.signing.key")
+        relay = GroundRelay(f"udpout:127.0.0.1:{gport}", 1, WallClock(), None,
+                            TargetManager(OdometryHover()), keys=obkeys)  # fmt: skip
+        stop = threading.Event()
+
+        def onboard() -> None:
+            while not stop.is_set():
+                relay.heartbeat(Mode.TRACK)
+                relay.poll()
+                stop.wait(0.02)
+
+        th = threading.Thread(target=onboard, daemon=True)
+        try:
+            gs.start()
+            th.start()
+
+            def heard() -> set[int]:
+                st = gs.vehicles().get(1)
+                return set(st.components) if st is not None else set()
+
+            assert _wait(lambda: {1, COMPID} <= heard(), 15)
+            gs.install_key(1, key, timeout_s=1.0, retries=3)
+            assert obkeys.key == key and srv.boards.vehicles[0].keys.key == key
+            assert (tmp_path / "ob" / "mav1.signing.key").read_bytes() == key
+            assert list((tmp_path / "state").glob("*.signing.key"))
+            r = gs.command([1], 21, [0] * 7, target_component=COMPID, timeout_s=0.5, retries=5)
+            assert r[1].ok and _wait(lambda: relay.land_requested)
+            relay.land_requested = False
+            before = obkeys.signer.rejected["unsigned"]
+            plain = mv.MAVLink(None, srcSystem=255, srcComponent=190)
+            land = mv.MAVLink_command_long_message(1, COMPID, 21, 0, 0, 0, 0, 0, 0, 0, 0)
+            a = Attacker(relay.endpoint.link.sock.getsockname())
+            try:
+                a.send(bytes(land.pack(plain)))
+                assert _wait(lambda: obkeys.signer.rejected["unsigned"] > before)
+                assert not relay.land_requested
+            finally:
+                a.close()
+        finally:
+            stop.set()
+            th.join(2.0)
+            relay.close()
+            gs.close()
+
+
+def test_keys_install_names_a_component_that_did_not_take_the_key(tmp_path):
+    """An onboard computer without signing (it ignores SETUP_SIGNING): the autopilot's signed
+    heartbeat alone does not confirm the install; the error names component 191."""
+    from gcs.clock import WallClock
+    from gcs.errors import LinkError
+    from gcs.onboard.failsafe import Mode
+    from gcs.onboard.relay import COMPID, GroundRelay
+    from gcs.onboard.targets import OdometryHover, TargetManager
+
+    key = bytes(range(60, 92))
+    with _sim(None) as (srv, _port, gport):
+        gs = GroundStation([f"udpin:127.0.0.1:{gport}"], keys={1: key}, accept_unsigned=[1])
+        relay = GroundRelay(f"udpout:127.0.0.1:{gport}", 1, WallClock(), None,
+                            TargetManager(OdometryHover()))  # fmt: skip
+        stop = threading.Event()
+
+        def onboard() -> None:
+            while not stop.is_set():
+                relay.heartbeat(Mode.TRACK)
+                relay.poll()
+                stop.wait(0.02)
+
+        th = threading.Thread(target=onboard, daemon=True)
+        try:
+            gs.start()
+            th.start()
+
+            def heard() -> set[int]:
+                st = gs.vehicles().get(1)
+                return set(st.components) if st is not None else set()
+
+            assert _wait(lambda: {1, COMPID} <= heard(), 15)
+            with pytest.raises(LinkError, match=r"from component 191 after 2 SETUP_SIGNING"):
+                gs.install_key(1, key, timeout_s=1.2, retries=1)
+            assert srv.boards.vehicles[0].keys.key == key  # the autopilot took it
+            assert gs.vehicles()[1].signed  # and the ground follows it
+        finally:
+            stop.set()
+            th.join(2.0)
+            relay.close()
+            gs.close()

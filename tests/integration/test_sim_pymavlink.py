@@ -39,16 +39,18 @@ class Sim:
 
     def conn(self, key: bytes | None = None):
         c = ml.connect(f"udpin:127.0.0.1:{self.api}", signing_key=key)
-        ml.wait_heartbeat(c, 15.0, sysid=1)
+        ml.wait_heartbeat(c, 45.0, sysid=1)  # start-up: 8-24 s at load ~15
         return c
 
     def stop(self) -> int:
         self.proc.send_signal(signal.SIGTERM)
         try:
-            self.proc.communicate(timeout=10)
+            _, err = self.proc.communicate(timeout=10)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            self.proc.communicate()
+            _, err = self.proc.communicate()
+        if self.proc.returncode:
+            print(f"gcs sim exited {self.proc.returncode}:\n{err[-2000:]}")
         return self.proc.returncode
 
 
@@ -151,19 +153,26 @@ def test_mission_is_executed(sim):
     assert recv(c, "MISSION_ACK") is not None
 
 
-def test_param_encodings_per_peer(sim):
+def test_params_as_px4_serves_them(sim):
+    """Integers bytewise to every peer, before and after AUTOPILOT_VERSION; PARAM_ERROR for an
+    unknown name; an out-of-range value refused with PARAM_ERROR and the old value echoed."""
     _, c = sim
-    c.mav.param_request_read_send(1, 1, b"SYS_AUTOSTART", -1)
-    plain = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "SYS_AUTOSTART")
-    assert plain.param_type == mv.MAV_PARAM_TYPE_INT32
-    assert plain.param_value == 4001.0  # C-cast for a peer that never asked for capabilities
-    assert ml.autopilot_bytewise(c, 1) is True
-    c.mav.param_request_read_send(1, 1, b"SYS_AUTOSTART", -1)
-    bw = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "SYS_AUTOSTART")
-    assert bw.param_value != 4001.0 and ml.param_value(bw, True) == 4001
+    for _ in range(2):  # the same encoding before and after asking for capabilities
+        c.mav.param_request_read_send(1, 1, b"SYS_AUTOSTART", -1)
+        m = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "SYS_AUTOSTART")
+        assert m.param_type == mv.MAV_PARAM_TYPE_INT32 and ml.param_value(m, True) == 4001
+        assert ml.autopilot_bytewise(c, 1) is True
     c.mav.param_set_send(1, 1, b"SYS_AUTOSTART", ml.param_encode(4100, 6, True), 6)
     got = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "SYS_AUTOSTART")
     assert ml.param_value(got, True) == 4100
+    c.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, 9)
+    err = recv(c, "PARAM_ERROR", cond=lambda m: m.param_id == "NO_SUCH_PARAM")
+    assert err is not None and err.error == mv.MAV_PARAM_ERROR_DOES_NOT_EXIST
+    c.mav.param_set_send(1, 1, b"MPC_THR_HOVER", 3.4e38, 9)
+    err = recv(c, "PARAM_ERROR", cond=lambda m: m.param_id == "MPC_THR_HOVER")
+    assert err is not None and err.error == mv.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+    kept = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MPC_THR_HOVER")
+    assert 0.05 <= kept.param_value <= 0.95
     c.mav.param_request_list_send(1, 1)
     names = set()
     while (m := recv(c, "PARAM_VALUE", 1.0)) is not None:

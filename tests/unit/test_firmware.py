@@ -136,7 +136,7 @@ def test_hex_refusals_name_the_reason(tmp_path: Path) -> None:
     binary.write_bytes(b"\x00\xff\x10")
     with pytest.raises(DataError, match="not an Intel HEX"):
         read_hex(binary)
-    with pytest.raises(DataError, match="no such file"):
+    with pytest.raises(DataError, match="file not found"):
         read_hex(tmp_path / "missing.hex")
 
 

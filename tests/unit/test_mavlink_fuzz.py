@@ -18,8 +18,6 @@ from pymavlink.dialects.v20 import common as mv
 from gcs.sim_vehicle.mavlink_vehicle import (
     MavlinkVehicle,
     VehicleOptions,
-    decode_param,
-    encode_param,
 )
 from gcs.sim_vehicle.world import World
 
@@ -246,17 +244,3 @@ def test_signed_link_refuses_forged_arm():
     # the vehicle's own frames are signed with the key
     msgs = h.run(1.05)
     assert h.heartbeats(msgs) and all(getattr(x, "_signed", False) for x in msgs)
-
-
-def test_param_encodings_round_trip():
-    for v in (0, 1, 4001, -7, 2**31 - 1):
-        bw = encode_param(v, mv.MAV_PARAM_TYPE_INT32, True)
-        cc = encode_param(v, mv.MAV_PARAM_TYPE_INT32, False)
-        assert decode_param(bw, mv.MAV_PARAM_TYPE_INT32, True) == v
-        assert decode_param(cc, mv.MAV_PARAM_TYPE_INT32, False) == v
-        if v not in (2**31 - 1,):  # the guess: integral floats are C-casts, others bytewise
-            assert decode_param(cc, mv.MAV_PARAM_TYPE_INT32) == v
-        if v != 0:
-            assert decode_param(bw, mv.MAV_PARAM_TYPE_INT32) == v
-    assert encode_param(4001, mv.MAV_PARAM_TYPE_INT32, True) != 4001.0
-    assert decode_param(2.5, mv.MAV_PARAM_TYPE_REAL32) == 2.5

@@ -9,15 +9,14 @@ import types
 from pathlib import Path
 
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.config import load_vehicle
+from gcs.links.mav.params import decode_message
 from gcs.onboard.controller import PositionController
 from gcs.onboard.estimator import EstimatorParams
 from gcs.onboard.failsafe import Failsafe
-from gcs.onboard.params import NAMES, OnboardParams, decode_int, encode_int, param_file
+from gcs.onboard.params import NAMES, OnboardParams, encode_int, param_file
 from gcs.onboard.targets import OdometryHover, PatternHold, TargetManager
 from gcs.paramdefs import PARAMS, config_to_params
 
@@ -81,7 +80,7 @@ def test_serves_every_onboard_name_of_the_table(tmp_path):
     assert got["CTL_KP"].param_value == pytest.approx(cfg_vals["CTL_KP"][1])
     assert got["FS_ALT_MAX"].param_value == pytest.approx(cfg_vals["FS_ALT_MAX"][1])
     assert got["PAT_ID"].param_type == mavlink.MAV_PARAM_TYPE_INT32
-    assert got["PAT_ID"].param_value == cfg_vals["PAT_ID"][1]  # cast: plain integral float
+    assert decode_message(got["PAT_ID"], "bytewise") == cfg_vals["PAT_ID"][1]  # as PX4
     # read by index and by name
     r.sent.clear()
     s.handle(wire(mavlink.MAVLink_param_request_read_message(1, 191, b"", 3)), r)
@@ -109,8 +108,12 @@ def test_set_checks_the_config_limits_and_echoes(tmp_path):
     # FOLL_* go to the TargetManager (its own checks)
     assert s.set("FOLL_PAT_ID", 7) is None and s.targets.params["FOLL_PAT_ID"] == 7
     assert s.set("FOLL_PAT_ID", 99) is not None
-    # unknown names are not the store's: the relay reports them
-    assert not s.handle(wire(mavlink.MAVLink_param_set_message(1, 191, b"XYZ", 1.0, 9)), r)
+    # an unknown name: PARAM_ERROR DOES_NOT_EXIST (as PX4), no PARAM_VALUE
+    r.sent.clear()
+    assert s.handle(wire(mavlink.MAVLink_param_set_message(1, 191, b"XYZ", 1.0, 9)), r)
+    (err,) = r.sent
+    assert err.get_type() == "PARAM_ERROR" and err.param_id == "XYZ"
+    assert err.error == mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST
 
 
 @pytest.mark.parametrize("encoding", ["cast", "bytewise"])
@@ -126,40 +129,29 @@ def test_integer_encodings(tmp_path, encoding):
     )
     assert ver.capabilities & bit
     r.sent.clear()
-    # a ground that writes in the announced encoding reads the same back, -1 included
+    # a ground that writes in the announced encoding reads the same back, -1 included, and
+    # every peer gets the same encoding (as PX4: no per-peer choice)
     for v in (-1, 0, 5, 70):
         f = encode_int(v, encoding)
         s.handle(wire(mavlink.MAVLink_param_set_message(1, 191, b"PAT_ID", f, 6)), r)
         assert s.get("PAT_ID") == v
         echo = wire(r.sent[-1], mavlink.MAVLink(None, 1, 191))
-        assert decode_int(echo.param_value)[0] == v
-    # a bytewise writer (MAVSDK) is answered bytewise from then on, whatever is announced
-    s.handle(
-        wire(mavlink.MAVLink_param_set_message(1, 191, b"FLOW_MIN_Q", encode_int(80, "bytewise"), 6), _sdk),
-        r,
-    )  # fmt: skip
-    assert s.get("FLOW_MIN_Q") == 80
+        assert decode_message(echo, encoding) == v
     r.sent.clear()
-    s.handle(wire(mavlink.MAVLink_param_request_read_message(1, 191, b"FLOW_MIN_Q", -1), _sdk), r)
-    assert r.sent[-1].param_value == encode_int(80, "bytewise")
+    s.handle(wire(mavlink.MAVLink_param_request_read_message(1, 191, b"PAT_ID", -1), _sdk), r)
+    assert decode_message(wire(r.sent[-1], mavlink.MAVLink(None, 1, 191)), encoding) == 70
 
 
-@given(st.integers(-(2**31), 2**31 - 1), st.sampled_from(["cast", "bytewise"]))
-def test_decode_int_inverts_encode(v, enc):
-    f = encode_int(v, enc)
-    f32 = (
-        mavlink.MAVLink(None)
-        .decode(bytearray(mavlink.MAVLink_param_set_message(1, 1, b"X", f, 6).pack(_gcs)))
-        .param_value
-    )
-    dec = decode_int(f32)
-    if enc == "cast" and abs(v) > 2**24:
-        return  # beyond float32's integers: cast cannot carry it exactly (documented)
-    if enc == "bytewise" and not -(2**22) <= v < 0x3F800000:
-        # bits of an integral float (ambiguous) or of a signalling NaN (quieted by the float
-        # conversion): far outside every table range (documented in decode_int)
-        return
-    assert dec is not None and dec[0] == v
+def test_refused_value_is_param_error_and_the_old_value(tmp_path):
+    s, r = store(tmp_path), FakeRelay()
+    old = s.get("FLOW_MIN_Q")
+    f = encode_int(1000, "bytewise")  # outside the field's 0..255
+    s.handle(wire(mavlink.MAVLink_param_set_message(1, 191, b"FLOW_MIN_Q", f, 6)), r)
+    err, echo = r.sent
+    assert err.get_type() == "PARAM_ERROR"
+    assert err.error == mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+    assert decode_message(wire(echo, mavlink.MAVLink(None, 1, 191)), "bytewise") == old
+    assert s.get("FLOW_MIN_Q") == old and "FLOW_MIN_Q" in r.texts[-1]
 
 
 def test_live_apply_to_the_running_loop(tmp_path):

@@ -47,6 +47,11 @@ class SetResult:
     message: str = ""
 
 
+def param_error_name(code: int) -> str:
+    e = mavlink.enums.get("MAV_PARAM_ERROR", {}).get(code)
+    return e.name.removeprefix("MAV_PARAM_ERROR_") if e is not None else str(code)
+
+
 def check_name(name: str) -> None:
     if not name or len(name) > 16:
         raise UsageError(f"parameter name must be 1..16 characters, got {name!r}")
@@ -152,18 +157,21 @@ class ParamClient(CommandClient):
             v.param_encoding[comp] = "bytewise" if yes > no else "cast"
 
     @contextlib.contextmanager
-    def _param_values(self, sysid: int, comp: int) -> Iterator[Callable[[float], Any]]:
-        """``get(timeout)`` → the next PARAM_VALUE from (sysid, comp), or None on timeout."""
-        with self.subscribe(["PARAM_VALUE"], [sysid]) as q:
+    def _param_values(self, sysid: int, comp: int) -> Iterator[Callable[..., Any]]:
+        """``get(timeout, errors=False)`` → the next PARAM_VALUE (or PARAM_ERROR, with
+        ``errors``) from (sysid, comp), or None on timeout."""
+        with self.subscribe(["PARAM_VALUE", "PARAM_ERROR"], [sysid]) as q:
 
-            def get(timeout: float) -> Any:
+            def get(timeout: float, errors: bool = False) -> Any:
                 end = time.monotonic() + max(0.0, timeout)
                 while True:
                     try:
                         _, m = q.get(timeout=max(0.0, end - time.monotonic()))
                     except queue.Empty:
                         return None
-                    if comp == 0 or m.get_srcComponent() == comp:
+                    if comp != 0 and m.get_srcComponent() != comp:
+                        continue
+                    if errors or m.get_type() == "PARAM_VALUE":
                         return m
 
             yield get
@@ -273,7 +281,12 @@ class ParamClient(CommandClient):
                     mavlink.MAVLink_param_request_read_message(sysid, component, name.encode(), -1),
                 )
                 end = time.monotonic() + timeout_s
-                while (m := get(end - time.monotonic())) is not None:
+                while (m := get(end - time.monotonic(), errors=True)) is not None:
+                    if param_id(m) == name and m.get_type() == "PARAM_ERROR":
+                        raise LinkError(
+                            f"vehicle {sysid}: no parameter {name!r} "
+                            f"(PARAM_ERROR {param_error_name(m.error)})"
+                        )
                     if param_id(m) == name:
                         self._guess_encoding(v, component, [m])
                         p = self._decode_value(v, component, m)
@@ -327,23 +340,30 @@ class ParamClient(CommandClient):
         except ValueError as e:
             return SetResult(name, False, value, None, str(e))
         got: Param | None = None
+        error: str | None = None
         with self._param_values(sysid, component) as get:
             for _ in range(retries + 1):
                 self._send(v, msg)
                 end = time.monotonic() + timeout_s
-                while (m := get(end - time.monotonic())) is not None:
-                    if param_id(m) == name:
-                        got = self._decode_value(v, component, m)
-                        break
-                if got is not None:
+                while (m := get(end - time.monotonic(), errors=True)) is not None:
+                    if param_id(m) != name:
+                        continue
+                    if m.get_type() == "PARAM_ERROR":  # the echo of the old value may follow
+                        error = f"refused: PARAM_ERROR {param_error_name(m.error)}"
+                        if m.error == mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST:
+                            return SetResult(name, False, value, None, error)
+                        continue
+                    got = self._decode_value(v, component, m)
+                    break
+                if got is not None or error is not None:
                     break
         if got is None:
-            return SetResult(
-                name, False, value, None, f"no PARAM_VALUE echo after {retries + 1} sets"
-            )
+            why = error or f"no PARAM_VALUE echo after {retries + 1} sets"
+            return SetResult(name, False, value, None, why)
         v.params[(component, name)] = got
-        if not same_value(got.value, value, ptype):
-            return SetResult(name, False, value, got.value, f"vehicle kept {got.value!r}")
+        if error is not None or not same_value(got.value, value, ptype):
+            kept = f"vehicle kept {got.value!r}"
+            return SetResult(name, False, value, got.value, f"{kept} ({error})" if error else kept)
         if verify:
             try:
                 back = self.param_get(

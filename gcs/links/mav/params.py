@@ -190,6 +190,14 @@ def param_value_message(
     return _RawParamValue(name.encode(), bits, ptype, count, index)
 
 
+def param_value_from_bits(
+    name: str, bits: int, ptype: int, count: int, index: int
+) -> Any:  # fmt: skip
+    """A PARAM_VALUE whose param_value field is ``bits`` exactly (for a peer with its own
+    encoder)."""
+    return _RawParamValue(name.encode(), bits & 0xFFFFFFFF, ptype, count, index)
+
+
 def param_set_message(
     target_system: int, target_component: int, name: str, value: ParamValue, ptype: int,
     encoding: ParamEncoding,
@@ -272,10 +280,10 @@ class ParamMeta:
             return f"{self.name} {_num(v)} is not a finite number"
         if is_int_type(self.type) and not v.is_integer():
             return f"{self.name} {_num(v)} is not an integer ({self.type_name})"
-        if not is_int_type(self.type) and abs(v) > FLOAT32_MAX:
-            return f"{self.name} {_num(v)} is too large for a float32"
         if not self.min <= v <= self.max:
             return f"{self.name} {_num(v)} outside {self.range_text()}"
+        if not is_int_type(self.type) and abs(v) > FLOAT32_MAX:
+            return f"{self.name} {_num(v)} is too large for a float32"
         return None
 
     def as_dict(self) -> dict[str, Any]:

@@ -119,6 +119,8 @@ class StationCore:
         self._threads: list[threading.Thread] = []
         self._heard = threading.Condition(self._lock)
         self._link_packer = sg.make_packer(mavlink, *self.src)
+        self._tx_seq: dict[tuple[int, Any], int] = {}
+        self._tx_lock = threading.Lock()
         self.bad_data = 0
 
     # ---- lifecycle -------------------------------------------------------------------------
@@ -273,11 +275,21 @@ class StationCore:
             dests = list({(id(lk), a): (lk, a) for lk, a in v.routes.values()}.values())
             dests = dests or [(v.link, v.addr)]
         with v.lock:
-            if v.key is not None:
-                v.packer.signing.timestamp = max(v.packer.signing.timestamp, sg.signing_timestamp())
-            buf = bytes(msg.pack(v.packer))
-        for link, addr in dests:
-            link.send(buf, addr)
+            for link, addr in dests:
+                link.send(self._encode(v.packer, msg, link, addr), addr)
+
+    def _encode(self, packer: Any, msg: Any, link: PacketLink, addr: Any) -> bytes:
+        """``msg`` packed (and signed) by ``packer`` with the next sequence number of the
+        destination ``(link, addr)``: each destination's frames are numbered on their own (as
+        a MAVLink channel's), so a component sent only what is addressed to it — the onboard
+        computer behind its own socket — sees a gap only where a frame was lost."""
+        key = (id(link), addr)
+        with self._tx_lock:
+            seq = self._tx_seq.get(key, 0)
+            packer.seq = seq
+            buf = bytes(msg.pack(packer))
+            self._tx_seq[key] = (seq + 1) % 256
+        return buf
 
     def send(self, sysid: int, msg: Any) -> None:
         """Send one pymavlink message object to a vehicle (signed if it has a key)."""
@@ -297,9 +309,8 @@ class StationCore:
                 vehicles = list(self._vehicles.values())
             for link in list(self._links):
                 if link.default_dest is not None:
-                    with self._lock:
-                        buf = self._heartbeat_msg().pack(self._link_packer)
-                    link.send(bytes(buf))
+                    hb = self._heartbeat_msg()
+                    link.send(self._encode(self._link_packer, hb, link, link.default_dest))
             for v in vehicles:
                 if v.link is None:
                     continue
