@@ -243,3 +243,25 @@ def test_streams_accept_only_growing_timestamps(frames):
         if got:
             last[link] = ts
             local = max(local, ts)
+
+
+def test_vehicle_key_setup_signing_rules_and_storage(tmp_path):
+    """SETUP_SIGNING: only for this system and component (or 0); installs and keeps the key
+    (0600); zeros switch signing off and forget the file; a stored key wins at start."""
+    stored = tmp_path / "k" / "v.signing.key"
+    vk = sg.VehicleKey(3, 191, None, stored=stored)
+    assert vk.key is None and not vk.signer.sign_outgoing
+    assert not vk.handle_setup(sg.setup_signing_message(mavlink, 4, KEY))  # other system
+    assert not vk.handle_setup(sg.setup_signing_message(mavlink, 3, KEY, target_component=1))
+    assert vk.key is None and not stored.exists()
+    ts = sg.signing_timestamp(NOW_S) + 10**9
+    msg = mavlink.MAVLink_setup_signing_message(3, 0, list(KEY), ts)
+    assert vk.handle_setup(msg) and vk.key == KEY and vk.signer.sign_outgoing
+    assert vk.signer.timestamp >= ts  # initial_timestamp raises the local one
+    assert stored.read_bytes() == KEY and _mode(stored) == 0o600
+    assert sg.VehicleKey(3, 191, b"\x05" * 32, stored=stored).key == KEY  # stored wins
+    assert vk.handle_setup(sg.setup_signing_message(mavlink, 3, b"o" * 32, target_component=191))
+    assert vk.key == b"o" * 32 and stored.read_bytes() == b"o" * 32
+    zeros = mavlink.MAVLink_setup_signing_message(3, 191, [0] * 32, 0)
+    assert vk.handle_setup(zeros) and vk.key is None and not stored.exists()
+    assert sg.VehicleKey(3, 191, b"\x05" * 32, stored=stored).key == b"\x05" * 32
