@@ -58,6 +58,7 @@ including where the sources disagree:
 
 from __future__ import annotations
 
+import base64
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
@@ -71,6 +72,10 @@ BAUDRATE = 57600
 START = 0x23  # '#'
 END = 0x0D  # '\r'
 _B64_OFFSET = 0x3D  # '='
+_STD_ALPHABET = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/"
+_MK_ALPHABET = bytes(range(_B64_OFFSET, _B64_OFFSET + 64))
+_TO_MK = bytes.maketrans(_STD_ALPHABET, _MK_ALPHABET)
+_FROM_MK = bytes.maketrans(_MK_ALPHABET, _STD_ALPHABET)
 MAX_FRAME_LEN = 220
 """Longest frame (bytes from ``#`` to ``\\r``) the parser accepts, as the FlightCtrl's buffer."""
 
@@ -122,22 +127,13 @@ class FrameError(LinkError):
 
 
 def encode_base64(data: bytes) -> bytes:
-    """MikroKopter base64: 3 bytes -> 4 characters ``'=' + 6 bits``, last group zero-padded."""
-    out = bytearray()
-    for i in range(0, len(data), 3):
-        chunk = data[i : i + 3]
-        a = chunk[0]
-        b = chunk[1] if len(chunk) > 1 else 0
-        c = chunk[2] if len(chunk) > 2 else 0
-        out += bytes(
-            (
-                _B64_OFFSET + (a >> 2),
-                _B64_OFFSET + (((a & 0x03) << 4) | (b >> 4)),
-                _B64_OFFSET + (((b & 0x0F) << 2) | (c >> 6)),
-                _B64_OFFSET + (c & 0x3F),
-            )
-        )
-    return bytes(out)
+    """MikroKopter base64: 3 bytes -> 4 characters ``'=' + 6 bits``, last group zero-padded.
+
+    The same 6-bit grouping as RFC 4648 base64 with another alphabet, so it is the standard
+    codec (zero-padded to whole groups, hence no ``'='`` padding) and one ``bytes.translate``.
+    """
+    padded = bytes(data) + bytes(-len(data) % 3)
+    return base64.b64encode(padded).translate(_TO_MK)
 
 
 def decode_base64(chars: bytes) -> bytes:
@@ -146,22 +142,13 @@ def decode_base64(chars: bytes) -> bytes:
     Raises FrameError when the length is not a multiple of 4 or a character is outside
     ``'='..'|'``.
     """
+    chars = bytes(chars)
     if len(chars) % 4:
         raise FrameError(f"base64 data length {len(chars)} is not a multiple of 4")
-    out = bytearray()
-    for i in range(0, len(chars), 4):
-        v = [ch - _B64_OFFSET for ch in chars[i : i + 4]]
-        if any(x < 0 or x > 63 for x in v):
-            raise FrameError(f"invalid base64 character in {chars[i : i + 4]!r}")
-        a, b, c, d = v
-        out += bytes(
-            (
-                ((a << 2) | (b >> 4)) & 0xFF,
-                (((b & 0x0F) << 4) | (c >> 2)) & 0xFF,
-                (((c & 0x03) << 6) | d) & 0xFF,
-            )
-        )
-    return bytes(out)
+    if chars.translate(None, _MK_ALPHABET):
+        i = next(k for k, ch in enumerate(chars) if ch not in _MK_ALPHABET) // 4 * 4
+        raise FrameError(f"invalid base64 character in {chars[i : i + 4]!r}")
+    return base64.b64decode(chars.translate(_FROM_MK))
 
 
 def checksum(data: bytes) -> bytes:

@@ -154,6 +154,38 @@ def test_base64_roundtrip_with_padding(data):
     assert dec[len(data) :] == bytes(len(dec) - len(data))
 
 
+def _firmware_encode64(data: bytes) -> bytes:
+    """The firmware's encoding written out bit by bit (the module docstring's rule)."""
+    out = bytearray()
+    for i in range(0, len(data), 3):
+        a, b, c = (data[i : i + 3] + bytes(2))[:3]
+        out += bytes(
+            (
+                61 + (a >> 2),
+                61 + ((a & 3) << 4 | b >> 4),
+                61 + ((b & 15) << 2 | c >> 6),
+                61 + (c & 63),
+            )
+        )
+    return bytes(out)
+
+
+@given(payloads)
+def test_base64_is_the_firmware_rule(data):
+    assert mk.encode_base64(data) == _firmware_encode64(data)
+
+
+@given(st.binary(min_size=1, max_size=40).map(lambda b: b[: len(b) // 4 * 4]).filter(bool))
+def test_base64_decode_refuses_foreign_characters(chars):
+    valid = all(61 <= c <= 124 for c in chars)
+    try:
+        mk.decode_base64(chars)
+    except mk.FrameError as e:
+        assert not valid and "invalid base64 character" in str(e)
+    else:
+        assert valid
+
+
 @given(addresses, commands, payloads)
 def test_frame_roundtrip(addr, cmd, data):
     raw = mk.encode_frame(addr, cmd, data)
