@@ -63,12 +63,16 @@ def sim(
         None, "--mk-port", help="MikroKopter board: TCP ports from here instead of ptys."
     ),
     state_dir: Path | None = typer.Option(
-        None, "--state-dir", help="Folder for the vehicles' persistent parameters (default: none)."
+        None,
+        "--state-dir",
+        help="Folder for the vehicles' persistent parameters and the signing keys installed "
+        "by SETUP_SIGNING (gcs keys install; default: none).",
     ),
     signing_keys: Path | None = typer.Option(
         None,
         "--signing-keys",
-        help="Folder of per-vehicle signing keys SYSID.key: sign the links.",
+        help="Folder of per-vehicle signing keys SYSID.key: sign the links (a key installed "
+        "by SETUP_SIGNING and kept in --state-dir wins).",
     ),
     fault: list[str] = typer.Option(
         [],
