@@ -74,6 +74,9 @@ OFFBOARD_START_S = 5.0
 """MAVLink: wait for the autopilot and each acknowledged start step [s, wall]."""
 COMPANION_HEARTBEAT_HZ = 1.0
 """HEARTBEAT rate of the process on the board's link [Hz]."""
+FIRST_FRAME_S = 30.0
+"""Wait for the camera's first frame before the board is armed [s, wall] (a simulator on a
+loaded machine renders its first frame late)."""
 
 
 @dataclass
@@ -327,6 +330,16 @@ def _camera_thread(cam: CameraSource, box: _Mailbox, stop: threading.Event) -> N
             box.cond.notify()
 
 
+def _first_frame(camera: CameraSource, timeout_s: float) -> Frame | None:
+    """The camera's first frame, reading until ``timeout_s`` [s, wall] (a read may return None
+    before: a source that times out); None at the camera's end or the timeout."""
+    end = time.monotonic() + timeout_s
+    while True:
+        f = camera.read()
+        if f is not None or getattr(camera, "ended", True) or time.monotonic() > end:
+            return f
+
+
 def _disarm(board: Any) -> bool | None:
     """Disarm a landed vehicle's board (None: the board has no disarm command); a refusal or
     no answer is logged and returned as False."""
@@ -380,9 +393,10 @@ def run_onboard(
         if camera is None:
             camera = open_camera(cfg.camera.source, clock, vehicle=cfg.sysid)
             opened.append(camera)
-        first = camera.read()
-        if first is None:
-            raise LinkError(f"{cfg.camera.source}: no frame from the camera")
+        if _first_frame(camera, FIRST_FRAME_S) is None:
+            raise LinkError(
+                f"{cfg.camera.source}: no frame from the camera within {FIRST_FRAME_S:g} s"
+            )
         if board is None:
             board = open_board(cfg, clock, keys.key, record=tlog.write_packet)
             opened.append(board)
