@@ -6,7 +6,9 @@
 * params: 10 simulated vehicles, each with 100 extra REAL32 parameters added to its store (the
   simulator's PX4 set has 20), full download from all of them concurrently (target ≤ 3 s);
 * commands: ``--all`` arm to 20 vehicles — spread of the first copies' send times and of the
-  COMMAND_ACK arrival times (target: within 100 ms of each other).
+  COMMAND_ACK arrival times (target: within 100 ms of each other);
+* ``--peers``: instead, spoofed source ports and hostile datagrams against one vehicle
+  (:mod:`gcs.bench.peers`: real-time factor, arm acknowledgement, memory, idle CPU).
 
 ``--json`` prints one object per case.  Ports: free ones on 127.0.0.1 (not 14540/14550).
 """
@@ -28,9 +30,10 @@ from gcs.experiments.launch import free_port
 
 
 def register(app: typer.Typer) -> None:
-    app.command("ground", help="Ground station: status of 20, params of 10, --all spread.")(
-        bench_ground
-    )
+    app.command(
+        "ground",
+        help="Ground station: status of 20, params of 10, --all spread (--peers: spoofed senders).",
+    )(bench_ground)
 
 
 def _sim(n: int, gcs_port: int, seconds: float, extra_params: int, ready) -> None:
@@ -134,13 +137,26 @@ def bench_ground(
     json_out: bool = typer.Option(False, "--json", help="One JSON object per case."),
     vehicles: int = typer.Option(20, "--vehicles", help="Vehicles for status and commands."),
     param_vehicles: int = typer.Option(10, "--param-vehicles", help="Vehicles for params."),
+    peers: bool = typer.Option(
+        False, "--peers", help="Spoofed source ports and hostile datagrams against 1 vehicle."
+    ),
+    spoofed_ports: int = typer.Option(3000, "--spoofed-ports", min=1, help="With --peers."),
+    hostile: int = typer.Option(1_000_000, "--hostile", min=1, help="With --peers: datagrams."),
 ) -> None:
     """Measure the ground-station targets against the simulator."""
-    with progress("bench ground", total=3, enabled=not json_out) as step:
+    from gcs.bench import peers as bp
+
+    cases = (
+        [("spoofed peers", lambda: bp.spoofed_peers(spoofed_ports)),
+         ("hostile datagrams", lambda: bp.hostile_datagrams(hostile))]
+        if peers
+        else [("status", lambda: _status_case(vehicles)),
+              ("params", lambda: _params_case(param_vehicles, 100)),
+              ("commands", lambda: _command_case(vehicles))]
+    )  # fmt: skip
+    with progress("bench ground", total=len(cases), enabled=not json_out) as step:
         rows = []
-        for name, case in (("status", lambda: _status_case(vehicles)),
-                           ("params", lambda: _params_case(param_vehicles, 100)),
-                           ("commands", lambda: _command_case(vehicles))):  # fmt: skip
+        for name, case in cases:
             step.say(name)
             rows.append(case())
             step.advance()

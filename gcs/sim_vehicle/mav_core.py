@@ -15,6 +15,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mv
 
 from gcs.links.mav import ftp
+from gcs.links.mav.peers import PeerTable
 from gcs.links.signing import VehicleKey
 from gcs.sim_vehicle.autopilot import SimAutopilot
 from gcs.sim_vehicle.px4_params import ParamStore, default_params
@@ -37,7 +38,9 @@ class VehicleOptions:
     HOME_POSITION (WGS84, AMSL [m]); param_file: JSON parameter store (None = not persisted);
     signing_key: 32-byte MAVLink 2 secret (None = no signing); key_file: where a key installed
     by SETUP_SIGNING is kept (None = not kept; one found there wins); setpoint_timeout_s: offboard
-    setpoint loss time (COM_OF_LOSS_T default) [s]; rates_hz: telemetry rates by message name.
+    setpoint loss time (COM_OF_LOSS_T default) [s]; rates_hz: telemetry rates by message name;
+    peer_timeout_s / max_peers: a telemetry peer is dropped when not heard this long (wall
+    clock [s]); at most this many (:mod:`gcs.links.mav.peers`).
     """
 
     sysid: int
@@ -48,6 +51,8 @@ class VehicleOptions:
     param_file: Path | None = None
     signing_key: bytes | None = None
     key_file: Path | None = None
+    peer_timeout_s: float = 5.0
+    max_peers: int = 8
     setpoint_timeout_s: float = 0.5
     control_rate_hz: float = 50.0
     rates_hz: dict[str, float] = field(default_factory=dict)
@@ -127,7 +132,6 @@ class VehicleCore:
         self.opts = opts
         self._send_fn = send
         self.destinations: list[Addr] = list(destinations or [])
-        self.peers: dict[Addr, float] = {}
         self._wall = clock_wall or time.time
         self._wall0 = self._wall() - world.t
         hover = float(world.params.hover_thrust[index])
@@ -144,9 +148,13 @@ class VehicleCore:
         self.mav = mv.MAVLink(None, srcSystem=opts.sysid, srcComponent=opts.compid)
         self.mav.robust_parsing = True
         self.keys.signer.attach(self.mav)
-        self._parsers: dict[Addr, mv.MAVLink] = {}
         self._tx_seq: dict[Addr, int] = {}
         """The next sequence number per destination (:meth:`encode`)."""
+        # telemetry peers: admitted by a valid frame, alive, bounded (gcs.links.mav.peers)
+        self.peer_table = PeerTable(
+            self._new_parser, timeout_s=opts.peer_timeout_s, max_peers=opts.max_peers
+        )
+        self.peer_table.on_expire = self._forget_link
         self.counters: dict[str, int] = {
             "rx_frames": 0,
             "rx_bad_frames": 0,
@@ -220,12 +228,22 @@ class VehicleCore:
         self._tx_seq[addr] = (seq + 1) % 256
         return buf
 
+    @property
+    def peers(self) -> dict[Addr, float]:
+        """Live telemetry peers → when last heard (wall clock [s])."""
+        return self.peer_table.last_heard
+
     def targets(self) -> list[Addr]:
         out = list(self.destinations)
-        for a in self.peers:
+        for a in self.peer_table.last_heard:
             if a not in out:
                 out.append(a)
         return out
+
+    def _forget_link(self, addr: Addr) -> None:
+        """An expired peer's per-link message intervals go with it."""
+        self.link_intervals.pop(addr, None)
+        self._link_due.pop(addr, None)
 
     # ---------------------------------------------------------------- receive
 
@@ -233,16 +251,15 @@ class VehicleCore:
         """Handle one datagram (or chunk of a byte stream) from ``addr``. Never raises."""
         if self.silent:
             return
-        self.peers[addr] = self.world.t
-        p = self._parsers.get(addr)
-        if p is None:
-            p = self._parsers[addr] = self._new_parser()
+        p = self.peer_table.parser_for(addr)
         try:
             msgs = p.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed input despite robust_parsing
             self.counters["rx_bad_frames"] += 1
-            self._parsers[addr] = self._new_parser()
+            self.peer_table.replace_parser(addr)
             return
+        valid = any(m.get_type() != "BAD_DATA" for m in msgs)
+        self.peer_table.parsed(addr, p, valid, self._wall())
         for m in msgs:
             try:
                 self._dispatch(m, addr)

@@ -148,6 +148,14 @@ class MissionService(VehicleCore):
         )
 
     def _on_MISSION_REQUEST_INT(self, m: Any, addr: Addr) -> None:
+        self._send_item(m, addr, as_int=True)
+
+    def _on_MISSION_REQUEST(self, m: Any, addr: Addr) -> None:
+        """The float variant, answered as PX4 does: MISSION_ITEM (lat/lon in degrees, local
+        x/y in metres)."""
+        self._send_item(m, addr, as_int=False)
+
+    def _send_item(self, m: Any, addr: Addr, *, as_int: bool) -> None:
         if not self._for_me(m):
             return
         mt = getattr(m, "mission_type", 0)
@@ -156,16 +164,19 @@ class MissionService(VehicleCore):
             self._mack(m, addr, mv.MAV_MISSION_INVALID_SEQUENCE, mt)
             return
         it = items[m.seq]
+        current = int(it.seq == self.ap.mission_current)
+        if as_int:
+            encode, x, y = self.mav.mission_item_int_encode, it.x, it.y
+        else:
+            scale = 1e4 if it.frame in (mv.MAV_FRAME_LOCAL_NED, mv.MAV_FRAME_LOCAL_ENU) else 1e7
+            encode, x, y = self.mav.mission_item_encode, it.x / scale, it.y / scale
         self.send(
-            self.mav.mission_item_int_encode(
-                m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command,
-                int(it.seq == self.ap.mission_current), it.autocontinue, it.param1, it.param2,
-                it.param3, it.param4, it.x, it.y, it.z, mt,
+            encode(
+                m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command, current,
+                it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, mt,
             ),
             addr,
         )  # fmt: skip
-
-    _on_MISSION_REQUEST = _on_MISSION_REQUEST_INT
 
     def _on_MISSION_CLEAR_ALL(self, m: Any, addr: Addr) -> None:
         if not self._for_me(m):

@@ -27,6 +27,12 @@ Parameters (:mod:`gcs.sim_vehicle.mav_params`): as PX4, integers bytewise to eve
 (:data:`gcs.sim_vehicle.px4_params.META`), NaN or infinite refused with PARAM_ERROR and the echo
 of the value kept.
 
+Peers (:mod:`gcs.links.mav.peers`): an address becomes a telemetry peer when a valid (and, when
+signing, accepted) frame comes from it, stays one while heard within ``peer_timeout_s`` of wall
+time, and there are at most ``max_peers``; spoofed or garbage datagrams from any number of
+source ports cost neither telemetry nor per-address state.  Missions: MISSION_REQUEST (float)
+is answered with MISSION_ITEM, MISSION_REQUEST_INT with MISSION_ITEM_INT, as PX4 does.
+
 Message intervals per link (as PX4 keeps a stream set per MAVLink instance): the vehicle's
 streams run at ``DEFAULT_RATES_HZ`` / ``rates_hz`` for every peer; ``MAV_CMD_SET_MESSAGE_INTERVAL``
 changes them *for the address it came from only* (interval -1: off, 0: back to the vehicle's

@@ -1,0 +1,72 @@
+"""Bounded telemetry peers of the simulated autopilot (gcs.links.mav.peers): spoofed datagrams
+from thousands of source ports make no peer and keep no per-address state; valid senders are
+admitted up to the bound, kept while heard, and dropped (with their link intervals) when silent."""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import common as mv
+
+from gcs.sim_vehicle.mavlink_vehicle import MavlinkVehicle, VehicleOptions
+from gcs.sim_vehicle.world import World
+
+GCS = ("127.0.0.1", 14550)
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 1_800_000_000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _vehicle(**kw):
+    w, sent, clock = World.simple(1), [], Clock()
+    v = MavlinkVehicle(w, 0, VehicleOptions(sysid=1, **kw), lambda d, a: sent.append((d, a)),
+                       [], clock_wall=clock)  # fmt: skip
+    return w, v, sent, clock
+
+
+def _heartbeat(sysid: int = 255) -> bytes:
+    src = mv.MAVLink(None, srcSystem=sysid, srcComponent=190)
+    return src.heartbeat_encode(mv.MAV_TYPE_GCS, mv.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(src)
+
+
+def _telemetry_to(w, v, sent, addr) -> int:
+    sent.clear()
+    for _ in range(round(1.0 / w.dt)):
+        w.step()
+        v.tick()
+    return sum(1 for _, a in sent if a == addr)
+
+
+def test_spoofed_datagrams_make_no_peers_and_keep_no_state():
+    w, v, sent, _ = _vehicle()
+    for port in range(20000, 23000):  # 3000 source ports, one garbage byte (or half a frame)
+        v.receive(b"\xfd" if port % 2 else b"x", ("10.0.0.9", port))
+    assert v.peers == {} and v.peer_table._parsers == {} and v.targets() == []
+    assert v.counters["rx_frames"] == 0
+    v.receive(_heartbeat(), GCS)  # the real ground station still gets in at once
+    assert list(v.peers) == [GCS]
+    assert _telemetry_to(w, v, sent, GCS) > 50
+
+
+def test_peers_are_bounded_and_expire():
+    w, v, _sent, clock = _vehicle(max_peers=4, peer_timeout_s=5.0)
+    v.receive(_heartbeat(), GCS)
+    for port in range(30000, 30100):  # valid frames from 100 ports: only 3 more are admitted
+        v.receive(_heartbeat(200), ("10.0.0.9", port))
+    assert len(v.peers) == 4 and GCS in v.peers and v.peer_table.refused == 97
+    # the spoofed ones fall silent; the ground station keeps sending heartbeats
+    v.receive(mv.MAVLink(None, 255, 190).command_long_encode(
+        1, 1, mv.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mv.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0
+    ).pack(mv.MAVLink(None, 255, 190)), ("10.0.0.9", 30000))  # fmt: skip
+    assert ("10.0.0.9", 30000) in v.link_intervals
+    for _ in range(7):
+        clock.t += 1.0
+        v.receive(_heartbeat(), GCS)
+        w.step()
+        v.tick()
+    assert list(v.peers) == [GCS] and v.link_intervals == {}
+    v.receive(_heartbeat(200), ("10.0.0.9", 31000))  # room again
+    assert len(v.peers) == 2
