@@ -52,8 +52,19 @@ class VehicleLog:
     path: Path
     cols: dict[str, Any]
     offset_s: float | None = None
-    """Simulated time minus this log's clock [s] (None: no simulator clock known)."""
+    """Simulated time minus this log's clock [s] at its start (None: no simulator clock)."""
     offset_source: str = ""
+    clock_map: tuple[np.ndarray, np.ndarray] | None = None
+    """(log times, simulated times) of its camera frames, increasing: the log → simulator
+    mapping where the simulator slipped behind real time (the offset drifts)."""
+
+    def to_sim(self, t: np.ndarray) -> np.ndarray:
+        """Log times as simulated times (:attr:`clock_map`, else :attr:`offset_s`; NaN without)."""
+        t = np.asarray(t, dtype=float)
+        if self.clock_map is not None:
+            tl, ts = self.clock_map
+            return t + np.interp(t, tl, ts - tl)  # constant offset beyond the ends
+        return t + (np.nan if self.offset_s is None else self.offset_s)
 
     def col(self, key: str) -> np.ndarray:
         v = self.cols.get(key)
@@ -217,7 +228,7 @@ def _add_sim_truth(run: Run) -> None:
                 v.offset_s, v.offset_source = 0.0, "the log's own clock (in-process simulation)"
         if v.has("truth_n_m") or v.name not in run.truth or v.offset_s is None:
             continue
-        t = v.t + v.offset_s
+        t = v.to_sim(v.t)
         pos, yaw, inside = truth_at(run, v.name, t)
         for k, a in enumerate("ned"):
             v.cols[f"truth_{a}_m"] = np.where(inside, pos[:, k], np.nan).tolist()
@@ -225,17 +236,21 @@ def _add_sim_truth(run: Run) -> None:
 
 
 def log_offset(run: Run, v: VehicleLog) -> tuple[float | None, str]:
-    """Simulated time minus the log's clock [s] and where it comes from: the camera frames'
-    own time stamps (``det_src_t_s``, the simulated exposure time, against ``det_t_s``, the same
-    instant on the onboard clock) — exact up to the camera link's fastest latency; else
+    """Simulated time minus the log's clock [s] at its start, and where it comes from: the
+    camera frames' own time stamps (``det_src_t_s``, the simulated exposure time, against
+    ``det_t_s``, the same instant on the onboard clock) — exact up to the camera link's fastest
+    latency, and followed through the run (:attr:`VehicleLog.clock_map`, set here); else
     ``clock_offsets.json`` (name → offset, measured by ``gcs demo`` on the ground as messages
     arrive: late by the ground's own latency)."""
 
     if v.has("det_src_t_s") and v.has("det_t_s"):
-        d = v.col("det_src_t_s") - v.col("det_t_s")
-        d = d[np.isfinite(d)]
-        if d.size:
-            return float(np.median(d)), "the camera frames' simulated time stamps"
+        tl, ts = v.col("det_t_s"), v.col("det_src_t_s")
+        ok = np.isfinite(tl) & np.isfinite(ts)
+        if ok.any():
+            tl, first = np.unique(tl[ok], return_index=True)
+            ts = ts[ok][first]
+            v.clock_map = (tl, ts)
+            return float(ts[0] - tl[0]), "the camera frames' simulated time stamps"
     off_json = run.path / "clock_offsets.json"
     try:
         offsets = load_json(off_json, "json")
@@ -281,7 +296,7 @@ def mission_time(run: Run, v: VehicleLog, t_log: np.ndarray | None = None) -> np
     """The log's times (default: its rows) as mission time [s] (module docstring)."""
     t = v.t if t_log is None else np.asarray(t_log, dtype=float)
     if run.t0_sim is not None and v.offset_s is not None:
-        return t + v.offset_s - run.t0_sim
+        return v.to_sim(t) - run.t0_sim
     h = _height(v)
     air = np.nan_to_num(h) > 0.1
     t0 = float(v.t[np.argmax(air)]) if air.any() else float(v.t[0])
@@ -364,7 +379,7 @@ def relative_distances(run: Run, v: VehicleLog) -> dict[str, Any] | None:
     t_cap = np.where(np.isfinite(v.col("det_t_s")), v.col("det_t_s"), v.t)
     t_sim = v.col("det_src_t_s")
     if v.offset_s is not None:
-        t_sim = np.where(np.isfinite(t_sim), t_sim, t_cap + v.offset_s)
+        t_sim = np.where(np.isfinite(t_sim), t_sim, v.to_sim(t_cap))
     ids = v.col("det_id")
     truth = np.full_like(cam, np.nan)
     if v.name in run.truth and np.isfinite(t_sim).any():
@@ -707,11 +722,16 @@ def _time_md(run: Run) -> list[str]:
             f"Time: mission time t [s] from take-off (the first vehicle leaving the ground), "
             f"on the simulator's clock: t = simulated time − {run.t0_sim:.2f} s."
         )
-        offs = [
-            f"{v.name} t = onboard time {v.offset_s - run.t0_sim:+.2f} s"
-            for v in run.vehicles
-            if v.offset_s is not None
-        ]
+        offs = []
+        for v in run.vehicles:
+            if v.offset_s is None:
+                continue
+            txt = f"{v.name} t = onboard time {v.offset_s - run.t0_sim:+.2f} s"
+            if v.clock_map is not None:
+                drift = float(np.ptp(v.clock_map[1] - v.clock_map[0]))
+                if drift > 0.05:
+                    txt += f" at its start, drifting by {drift:.2f} s (the simulator slipped)"
+            offs.append(txt)
         srcs = sorted({v.offset_source for v in run.vehicles if v.offset_source})
         if offs:
             lines.append(

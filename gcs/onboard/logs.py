@@ -86,13 +86,17 @@ COLUMNS: tuple[str, ...] = (
 )
 
 
-def _fmt(v: Any) -> str:
+def _fmt(v: Any, time: bool = False) -> str:
+    """A cell: 6 significant digits, times (``time``) to the microsecond (6 digits of a
+    simulated time of 300 s would be 1 ms steps)."""
     if v is None:
         return ""
     if isinstance(v, bool):
         return "1" if v else "0"
     if isinstance(v, float):
-        return "" if not math.isfinite(v) else f"{v:.6g}"
+        if not math.isfinite(v):
+            return ""
+        return f"{v:.6f}" if time else f"{v:.6g}"
     return str(v)
 
 
@@ -112,7 +116,7 @@ class ExperimentLog:
     def write(self, row: dict[str, Any]) -> None:
         out = [""] * len(COLUMNS)
         for k, v in row.items():
-            out[self._index[k]] = _fmt(v)
+            out[self._index[k]] = _fmt(v, k.endswith("t_s"))
         self._w.writerow(out)
         self._n += 1
         if self._n % self.flush_every == 0:

@@ -260,3 +260,17 @@ def test_report_markdown_says_the_outcome_first_and_defines_its_measures(process
     for name, _ in GLOSSARY:
         assert text.count(f"- **{name}**:") == 1
     assert "| follower | 300 |" in text and "| 2.40 |" in text  # target distance column
+
+
+def test_logs_follow_a_simulator_that_slips_behind_real_time():
+    from gcs.runreport import Run, VehicleLog, log_offset
+
+    t = np.arange(0.0, 20.0, 0.1)
+    t_sim = 50.0 + 0.5 * t  # the simulator at half speed: the offset drifts by 10 s
+    v = VehicleLog("v", Path("v.csv"), {"t_s": list(t), "det_t_s": list(t),
+                                        "det_src_t_s": list(t_sim)})  # fmt: skip
+    off, src = log_offset(Run(Path(".")), v)
+    assert off == pytest.approx(50.0) and "camera" in src
+    assert v.to_sim(np.array([10.0, 19.9, 25.0])) == pytest.approx(
+        [55.0, 59.95, 65.05]
+    )  # constant beyond the end
