@@ -86,20 +86,19 @@ def test_ctrl_c_leaves_nothing(sim):
          f"udpin:127.0.0.1:{sim}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=ENV,
     )  # fmt: skip
-    # ready once its socket is bound (a loaded machine starts Python slowly), then 2 s of
-    # heartbeats; the live table only reaches a pipe when it stops
-    end = time.monotonic() + 30
-    port_hex = f":{sim:04X} "
-    while time.monotonic() < end and proc.poll() is None:
-        if port_hex in Path("/proc/net/udp").read_text():
-            break
-        time.sleep(0.1)
-    time.sleep(2.0)
+    # stdout is a pipe: a line per vehicle a second; interrupt once the first one is there
+    import select
+
+    seen = ""
+    end = time.monotonic() + 60
+    while time.monotonic() < end and "sysid=" not in seen and proc.poll() is None:
+        if select.select([proc.stdout], [], [], 0.5)[0]:
+            seen += proc.stdout.readline()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=10)
     assert proc.returncode in (0, 130), err
     assert "Traceback" not in err
-    assert "vehicle(s) on" in out
+    assert "sysid=1 mode=" in seen + out
 
 
 @pytest.mark.netns
