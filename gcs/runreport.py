@@ -729,7 +729,7 @@ def _time_md(run: Run) -> list[str]:
             txt = f"{v.name} t = onboard time {v.offset_s - run.t0_sim:+.2f} s"
             if v.clock_map is not None:
                 drift = float(np.ptp(v.clock_map[1] - v.clock_map[0]))
-                if drift > 0.05:
+                if drift > 0.25:  # beyond the camera link's jitter
                     txt += f" at its start, drifting by {drift:.2f} s (the simulator slipped)"
             offs.append(txt)
         srcs = sorted({v.offset_source for v in run.vehicles if v.offset_source})
@@ -739,6 +739,11 @@ def _time_md(run: Run) -> list[str]:
                 + "; ".join(offs)
                 + f" (from {', '.join(srcs)})."
             )
+        win = next((f.get("window_sim_s") for f in formation(run) if f.get("window_sim_s")), None)
+        if win:
+            a, b = (float(x) - run.t0_sim for x in win)
+            lines.append(f"True errors over t = {a:.1f} … {b:.1f} s (after take-off and "
+                         "acquisition).")  # fmt: skip
     else:
         lines.append(
             "Time: mission time t [s] from each vehicle's own take-off (no common clock in "

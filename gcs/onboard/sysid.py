@@ -4,8 +4,9 @@ the measured flight data").
 
 Input: experiment CSV logs (:mod:`gcs.onboard.logs`).  Only what the vehicle itself measured
 and commanded is read — IMU attitude ``tel_*``, the height (PX4Flow sonar ``flow_dist_m``, else
-the board's ``tel_alt_m``), the PX4Flow body velocity ``flow_v*``, the setpoints ``sp_*`` — never the estimator's state (whose process
-model already assumes a drag and a hover thrust) nor ``truth_*`` columns.
+the board's ``tel_alt_m``), the PX4Flow body velocity ``flow_v*``, each at its measurement time
+(``tel_t_s``, ``flow_t_s``), and the setpoints ``sp_*`` — never the estimator's state (whose
+process model already assumes a drag and a hover thrust) nor ``truth_*`` columns.
 
 Model: eq. (8) with the board's first-order attitude loop and linear drag, as
 :class:`gcs.config.ModelConfig` states it:
@@ -13,12 +14,13 @@ Model: eq. (8) with the board's first-order attitude loop and linear drag, as
 * attitude, roll and pitch: ``x'(t) = (u(t - d) - x(t)) / τ`` with ``u`` the setpoint (held
   between log rows), a transport delay ``d`` (setpoint link + telemetry) and a constant offset
   per axis (IMU bias); an *output-error* fit — the response is simulated from the setpoints
-  alone on a 5 ms grid and compared with the measured attitude — so the IMU noise does not bias
-  τ (a one-step predictor on the noisy attitude does);
-* translation (NED): ``a = g e_D - k_T T(t - s) e_z^B(ψ, θ, φ) - c v + b`` with ``k_T = U_max/m``
-  [m/s² per unit thrust], the drag ``c`` [1/s], a constant horizontal ``b`` (steady wind ``c w``,
-  attitude offsets), the thrust setpoint ``T`` delayed by ``s`` (chosen by the smallest
-  residual).  The horizontal velocity is the PX4Flow body velocity turned to NED by the IMU
+  alone on a ``FINE_DT_S`` grid and compared with the measured attitude samples — so the IMU
+  noise does not bias τ (a one-step predictor on the noisy attitude does);
+* translation (NED): ``a = g e_D - k_T T(t - s) e(ψ, θ, φ) - c v + b`` with ``e`` the thrust
+  direction of eq. (8) (:func:`thrust_direction`), ``k_T = U_max/m`` [m/s² per unit thrust], the
+  drag ``c`` [1/s], a constant horizontal ``b`` (steady wind ``c w``, attitude offsets), the
+  thrust setpoint ``T`` delayed by ``s`` and the velocity taken ``l`` later (its latency), the
+  pair with the smallest residual on a 10 ms grid.  The horizontal velocity is the PX4Flow body velocity turned to NED by the IMU
   attitude, the vertical one the central difference of the altitude.  Both sides of the
   (trapezoidal) discretisation ``v_{k+1} - v_k = Δt Φ_{k+½} θ`` are filtered with the same
   triangular window (``window_s`` wide, a box filtered twice), which averages the
