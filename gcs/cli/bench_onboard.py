@@ -23,7 +23,7 @@ import time
 
 import typer
 
-from gcs.cli.common import console, print_json
+from gcs.cli.common import console, print_json, runs_root
 from gcs.cli.progress import progress
 
 
@@ -175,8 +175,6 @@ def bench_onboard(
 ) -> None:
     """Time the onboard loop from a 640x480 grey frame to the setpoint handed to the board."""
     if processes:
-        from pathlib import Path
-
         from gcs.errors import UsageError
         from gcs.experiments.hover import bench_processes
 
@@ -190,7 +188,7 @@ def bench_onboard(
         with progress(f"bench onboard: {processes} processes", enabled=not json_out):
             r = bench_processes(
                 processes, duration_s=duration, speed=speed, board=board, layout=layout,
-                runs_root=Path("runs"),
+                runs_root=runs_root(),
             )  # fmt: skip
         r["load_average_1min_before"] = load0
         r["cpu_ms_per_frame"] = cpu_summary(r)

@@ -109,7 +109,9 @@ def register(app: typer.Typer) -> None:
         ),
         flights: int = typer.Option(10, "--flights", min=1, help="Flights, flown in sequence."),
         speed: float = typer.Option(1.0, "--speed", min=0.1, max=20.0, help="gcs sim --speed."),
-        runs: Path = typer.Option(Path("runs"), "--runs", help="Folder for the run directories."),
+        runs: Path = typer.Option(
+            Path("runs"), "--runs", envvar="GCS_RUNS", help="Folder for the run directories."
+        ),
         json_out: bool = typer.Option(False, "--json", help="JSON on stdout."),
     ) -> None:
         """Fly `gcs mission run coverage` N times in sequence: each flight's constraint

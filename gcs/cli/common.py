@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
+from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
@@ -50,6 +52,15 @@ def print_json(obj: Any) -> None:
     """Print one JSON document (or one line of a JSON-lines stream) on stdout."""
     sys.stdout.write(dumps(obj) + "\n")
     sys.stdout.flush()
+
+
+RUNS_ENV = "GCS_RUNS"
+"""Environment variable naming the folder runs are written to and looked for in."""
+
+
+def runs_root() -> Path:
+    """Where runs go: ``$GCS_RUNS``, else ``runs`` under the current folder."""
+    return Path(os.environ.get(RUNS_ENV) or "runs")
 
 
 def fail(message: str, code: int = EXIT_FAILURE) -> NoReturn:

@@ -62,7 +62,7 @@ from typing import Any
 
 import typer
 
-from gcs.cli.common import EXIT_FAILURE, console, err_console, fail, print_json
+from gcs.cli.common import EXIT_FAILURE, console, err_console, fail, print_json, runs_root
 from gcs.cli.progress import progress
 
 SPACING_M = 2.5
@@ -415,7 +415,7 @@ def demo(
 
     if board not in ("mavlink", "mikrokopter"):
         fail(f"--board: {board!r}: expected mavlink or mikrokopter", 2)
-    run_dir = (out or run_dir_for("demo", Path("runs"))).resolve()
+    run_dir = (out or run_dir_for("demo", runs_root())).resolve()
     if run_dir.is_dir() and any(run_dir.iterdir()):
         fail(f"{run_dir}: not empty (a run folder holds one run); choose a new --out", 2)
     run_dir.mkdir(parents=True, exist_ok=True)

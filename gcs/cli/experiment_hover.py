@@ -16,7 +16,7 @@ from pathlib import Path
 
 import typer
 
-from gcs.cli.common import console, err_console, print_json
+from gcs.cli.common import console, err_console, print_json, runs_root
 from gcs.cli.progress import progress
 from gcs.cli.tables import print_rich_table
 from gcs.errors import UsageError
@@ -77,7 +77,7 @@ def hover(
     if not speed > 0:
         raise UsageError(f"--speed {speed}: must be > 0")
     w = _vec3(wind, "--wind")
-    out = out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-hover"
+    out = out or runs_root() / f"{time.strftime('%Y%m%d-%H%M%S')}-hover"
     out.mkdir(parents=True, exist_ok=True)
     mode = "in-process (synthetic detections)" if inprocess else f"processes ({board})"
     err_console.print(f"gcs experiment hover: mode {mode}, output {out}")

@@ -2,7 +2,8 @@
 experiments write, and their logs.
 
 Runs are looked for under ``runs/`` (where the project writes them), or the folder given
-with ``--runs`` or ``$GCS_RUNS``.  A run is a folder with the launcher's ``run.json`` or
+with ``--runs`` or ``$GCS_RUNS`` (which also tells ``gcs demo``, ``gcs mission run`` and
+``gcs experiment hover`` where to write them).  A run is a folder with the launcher's ``run.json`` or
 with onboard logs (``*.csv`` experiment logs, ``*.tlog`` MAVLink logs, flat or one folder per
 vehicle); a command that takes RUN accepts its path, its name under the runs folder, or
 ``latest``.  The .tlog files open with pymavlink's tools (``mavlogdump.py FILE.tlog``);

@@ -29,7 +29,9 @@ from gcs.cli.tables import print_rich_table
 run_app = typer.Typer(no_args_is_help=True, help="Fly a planned mission in the simulator.")
 
 SpeedOpt = typer.Option(1.0, "--speed", min=0.1, max=20.0, help="Simulated s per wall second.")
-RunsOpt = typer.Option(Path("runs"), "--runs", help="Folder for the run directories.")
+RunsOpt = typer.Option(
+    Path("runs"), "--runs", envvar="GCS_RUNS", help="Folder for the run directories."
+)
 JsonOpt = typer.Option(False, "--json", help="Print the figures as JSON on stdout.")
 NoReportOpt = typer.Option(False, "--no-report", help="Skip the gcs report figures.")
 FpsOpt = typer.Option(None, "--camera-fps", min=1.0, help="Override the cameras' frame rate.")
