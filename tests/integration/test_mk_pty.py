@@ -83,8 +83,13 @@ class StandInAirframe:
             )  # fmt: skip
 
 
+MIN_WAIT_S = 20.0
+"""Every wait below is for a condition that must come; its bound is how long a loaded machine
+(load 10-30 on 2 cores) may starve the threads, never a measurement: at least this long."""
+
+
 def _wait(pred, timeout: float, step: float = 0.01) -> bool:
-    end = time.monotonic() + timeout
+    end = time.monotonic() + max(timeout, MIN_WAIT_S)
     while time.monotonic() < end:
         if pred():
             return True
@@ -364,13 +369,13 @@ def test_world_vehicle_tilts_and_climbs_over_pty_and_px4flow_speaks_mavlink(tmp_
     board = MikroKopterBoard(open_transport(vehicles[0].flightctrl.path), clock)
     flow = mavutil.mavlink_connection(vehicles[0].px4flow.path, baud=115200)
     try:
-        assert board.connect().firmware == "2.13a"
+        assert board.connect(timeout_s=30.0).firmware == "2.13a"  # a bound for a loaded machine
         hover = float(world.params.hover_thrust[0])
         board.send_setpoint(AttitudeSetpoint(0.08, 0.0, 0.0, min(1.0, hover * 1.15)))
-        assert _wait(lambda: world.vehicle(0).altitude_m > 0.3, 5.0)
+        assert _wait(lambda: world.vehicle(0).altitude_m > 0.3, 30.0)
         v = world.vehicle(0)
         assert v.attitude_rad[0] == pytest.approx(0.08, abs=0.02)
-        assert _wait(lambda: (t := board.telemetry()) is not None and t.altitude_m > 0.2, 2.0)
+        assert _wait(lambda: (t := board.telemetry()) is not None and t.altitude_m > 0.2, 20.0)
         msg = None
         for _ in range(20):  # up to ~1 s of samples (the first may predate take-off)
             msg = flow.recv_match(type="OPTICAL_FLOW", blocking=True, timeout=3.0)
@@ -378,12 +383,12 @@ def test_world_vehicle_tilts_and_climbs_over_pty_and_px4flow_speaks_mavlink(tmp_
                 break
         assert msg is not None and msg.ground_distance > 0.1
         # positive roll (right wing down) drifts east (+y body = east at yaw 0)
-        assert _wait(lambda: world.vehicle(0).velocity_m_s[1] > 0.1, 3.0)
+        assert _wait(lambda: world.vehicle(0).velocity_m_s[1] > 0.1, 20.0)
     finally:
         board.close()
         flow.close()
         stop.set()
-        th.join(timeout=2.0)
+        th.join(timeout=30.0)  # the stepping thread polls the endpoints: stop it before closing
         for v in vehicles:
             v.close()
 

@@ -21,17 +21,26 @@ from gcs.onboard.relay import COMPID, GroundRelay
 from gcs.onboard.targets import OdometryHover, PatternHold, TargetManager
 
 
-def _recv_all(conn, seconds=0.5):
-    out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+def _recv_until(conn, done, timeout_s=15.0):
+    """Messages received until ``done(messages)`` holds (or ``timeout_s`` passed: a bound for a
+    loaded machine, not a measurement), then whatever else is already queued."""
+    out: list = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not done(out):
         m = conn.recv_match(blocking=True, timeout=0.05)
         if m is not None and m.get_type() != "BAD_DATA":
+            out.append(m)
+    while (m := conn.recv_match(blocking=False)) is not None:
+        if m.get_type() != "BAD_DATA":
             out.append(m)
     return out
 
 
-@pytest.mark.timeout(30)
+def _kinds(msgs) -> set[str]:
+    return {m.get_type() for m in msgs}
+
+
+@pytest.mark.timeout(90)
 def test_relay_reports_and_obeys_the_ground(tmp_path):
     port = free_port()
     gcs = mavutil.mavlink_connection(
@@ -57,15 +66,10 @@ def test_relay_reports_and_obeys_the_ground(tmp_path):
         relay.landing_target(0.0, 4, (2.5, 0.1, -0.2), 2.51)
         relay.status(0.0, est, (0.1, 0.0, 0.0), 0.43)
         relay.statustext("track->hold: pattern not seen")
-        got = _recv_all(gcs)
-        kinds = {m.get_type() for m in got}
-        assert {
-            "HEARTBEAT",
-            "LANDING_TARGET",
-            "LOCAL_POSITION_NED",
-            "NAMED_VALUE_FLOAT",
-            "STATUSTEXT",
-        } <= kinds
+        want = {"HEARTBEAT", "LANDING_TARGET", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT",
+                "STATUSTEXT"}  # fmt: skip
+        got = _recv_until(gcs, lambda ms: want <= _kinds(ms))
+        assert want <= _kinds(got)
         assert all(m.get_srcSystem() == 7 and m.get_srcComponent() == COMPID for m in got)
         lt = next(m for m in got if m.get_type() == "LANDING_TARGET")
         assert lt.target_num == 4 and lt.x == pytest.approx(2.5) and lt.position_valid == 1
@@ -81,14 +85,21 @@ def test_relay_reports_and_obeys_the_ground(tmp_path):
         )
         gcs.mav.param_set_send(7, COMPID, b"FOLL_OFS_X", 2.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
         gcs.mav.command_long_send(7, COMPID, 32, 0, 1, 0, 0, 0, 0, 0, 0)
-        deadline = time.monotonic() + 2
+        deadline = time.monotonic() + 15  # a bound for a loaded machine
         while time.monotonic() < deadline and not isinstance(tm.target, PatternHold):
             relay.poll()
             time.sleep(0.01)
         assert isinstance(tm.target, PatternHold)
         assert tm.target.pattern_id == 3 and tm.target.relative_m == (2.0, 0.0, 0.0)
         assert relay.ground_alive() is True
-        replies = _recv_all(gcs, 0.3)
+        replies = _recv_until(
+            gcs,
+            lambda ms: (
+                "COMMAND_ACK" in _kinds(ms)
+                and {"FOLL_PAT_ID", "FOLL_OFS_X"}
+                <= {m.param_id for m in ms if m.get_type() == "PARAM_VALUE"}
+            ),
+        )
         acks = [m for m in replies if m.get_type() == "COMMAND_ACK"]
         assert acks and acks[0].command == 32 and acks[0].result == 0
         pv = [m.param_id for m in replies if m.get_type() == "PARAM_VALUE"]
@@ -112,7 +123,7 @@ def test_relay_reports_and_obeys_the_ground(tmp_path):
             0,
         )
         gcs.mav.command_long_send(7, COMPID, 21, 0, 0, 0, 0, 0, 0, 0, 0)
-        deadline = time.monotonic() + 2
+        deadline = time.monotonic() + 15
         while time.monotonic() < deadline and not relay.land_requested:
             relay.poll()
             time.sleep(0.01)

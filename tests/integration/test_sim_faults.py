@@ -39,7 +39,7 @@ class Sim:
         self.thread = threading.Thread(target=self.srv.run, daemon=True)
         self.thread.start()
         for k, c in enumerate(self.conns):
-            ml.wait_heartbeat(c, 10.0, sysid=k + 1)
+            ml.wait_heartbeat(c, 60.0, sysid=k + 1)  # start-up: a bound for a loaded machine
 
     @property
     def t(self) -> float:

@@ -39,13 +39,13 @@ class Sim:
 
     def conn(self, key: bytes | None = None):
         c = ml.connect(f"udpin:127.0.0.1:{self.api}", signing_key=key)
-        ml.wait_heartbeat(c, 45.0, sysid=1)  # start-up: 8-24 s at load ~15
+        ml.wait_heartbeat(c, 60.0, sysid=1)  # start-up: a bound for a loaded machine
         return c
 
     def stop(self) -> int:
         self.proc.send_signal(signal.SIGTERM)
         try:
-            _, err = self.proc.communicate(timeout=10)
+            _, err = self.proc.communicate(timeout=60)  # a bound for a loaded machine
         except subprocess.TimeoutExpired:
             self.proc.kill()
             _, err = self.proc.communicate()
@@ -63,7 +63,7 @@ def sim(tmp_path_factory):
     assert s.stop() == 0
 
 
-def recv(c, type_, timeout=3.0, cond=lambda m: True):
+def recv(c, type_, timeout=10.0, cond=lambda m: True):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         m = c.recv_match(type=type_, blocking=True, timeout=0.1)
@@ -72,7 +72,7 @@ def recv(c, type_, timeout=3.0, cond=lambda m: True):
     return None
 
 
-def command(c, cmd, *p, timeout=3.0):
+def command(c, cmd, *p, timeout=10.0):
     p = [*p, *([0.0] * (7 - len(p)))]
     c.mav.command_long_send(1, 1, cmd, 0, *p)
     m = recv(c, "COMMAND_ACK", timeout, lambda a: a.command == cmd)
@@ -138,7 +138,7 @@ def test_mission_is_executed(sim):
     assert command(c, mv.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mv.MAV_RESULT_ACCEPTED
     assert command(c, mv.MAV_CMD_MISSION_START, 0, 0) == mv.MAV_RESULT_ACCEPTED
     reached = set()
-    end = time.monotonic() + 15
+    end = time.monotonic() + 60  # a bound for a loaded machine
     while len(reached) < 2 and time.monotonic() < end:
         m = recv(c, "MISSION_ITEM_REACHED", 0.5)
         if m is not None:
@@ -175,7 +175,7 @@ def test_params_as_px4_serves_them(sim):
     assert 0.05 <= kept.param_value <= 0.95
     c.mav.param_request_list_send(1, 1)
     names = set()
-    while (m := recv(c, "PARAM_VALUE", 1.0)) is not None:
+    while (m := recv(c, "PARAM_VALUE", 5.0)) is not None:
         names.add(m.param_id)
         if len(names) == m.param_count:
             break
@@ -205,9 +205,9 @@ def test_mavlink_board_offboard_attitude_and_failsafe(sim):
         board._stop.set()  # (the board's reader thread would share the connection's messages)
         board._reader.join(1)
         board._writer.join(1)
-        hb = recv(c, "HEARTBEAT", 5, lambda h: (h.custom_mode >> 16) & 0xFF == 4)
+        hb = recv(c, "HEARTBEAT", 20, lambda h: (h.custom_mode >> 16) & 0xFF == 4)
         assert hb is not None and (hb.custom_mode >> 24) == 3  # AUTO.LOITER (hover)
-        hb = recv(c, "HEARTBEAT", 10, lambda h: (h.custom_mode >> 24) == 6)
+        hb = recv(c, "HEARTBEAT", 30, lambda h: (h.custom_mode >> 24) == 6)
         assert hb is not None  # AUTO.LAND
         hb = recv(c, "HEARTBEAT", 20, lambda h: not h.base_mode & mv.MAV_MODE_FLAG_SAFETY_ARMED)
         assert hb is not None
@@ -235,13 +235,13 @@ def test_signing_then_params_persist_across_restart_unsigned(tmp_path):
         assert getattr(hb, "_signed", False), "vehicle frames are not signed"
         unsigned = ml.connect(f"udpin:127.0.0.1:{s.api}")  # no key: cannot even arm
         signed.close()
-        ml.wait_heartbeat(unsigned, 5.0)  # it still *receives* (signed) heartbeats
+        ml.wait_heartbeat(unsigned, 20.0)  # it still *receives* (signed) heartbeats
         assert command(unsigned, mv.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.5) is None
         unsigned.close()
         signed = ml.connect(f"udpin:127.0.0.1:{s.api}", signing_key=KEY)
-        ml.wait_heartbeat(signed, 5.0)
+        ml.wait_heartbeat(signed, 20.0)
         assert command(signed, mv.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mv.MAV_RESULT_ACCEPTED
-        hb = recv(signed, "HEARTBEAT", 3, lambda h: h.base_mode & mv.MAV_MODE_FLAG_SAFETY_ARMED)
+        hb = recv(signed, "HEARTBEAT", 20, lambda h: h.base_mode & mv.MAV_MODE_FLAG_SAFETY_ARMED)
         assert hb is not None
         signed.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 3.5, mv.MAV_PARAM_TYPE_REAL32)
         v = recv(signed, "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
@@ -260,7 +260,7 @@ def test_signing_then_params_persist_across_restart_unsigned(tmp_path):
     th.start()
     c = ml.connect(f"udpin:127.0.0.1:{api}")
     try:
-        ml.wait_heartbeat(c, 10.0, sysid=1)
+        ml.wait_heartbeat(c, 60.0, sysid=1)
         assert not getattr(recv(c, "HEARTBEAT"), "_signed", True)
         c.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
         v = recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
@@ -270,5 +270,5 @@ def test_signing_then_params_persist_across_restart_unsigned(tmp_path):
     finally:
         c.close()
         srv.stop()
-        th.join(5)
+        th.join(30)
         srv.close()
