@@ -1,7 +1,8 @@
 """Every onboard failsafe finishes the job, observed from outside the onboard processes:
 one ``gcs onboard run`` process per vehicle (MAVLink board over UDP, ``sim://`` camera over
 TCP at 10 fps, ground relay over UDP; ``--clock sim``, so that a simulator slowed by the load
-of six processes does not fire time-outs early) against `gcs sim`'s server in real time, each
+of six processes does not fire time-outs early; board-silence and set-point-loss timeouts of
+2 s for the stalls of a loaded machine) against `gcs sim`'s server in real time, each
 vehicle given one
 fault once it tracks its hover target — its camera stops delivering frames, its autopilot
 goes silent, its ground station stops sending heartbeats, or it breaks its geofence or tilt
@@ -42,6 +43,7 @@ TAKEOFF_M = 1.0
 STEP_S = 1.0 / 20.0  # the loop's control period (20 Hz)
 SLACK_S = 0.5  # arrival of the STATUSTEXT (UDP, the simulator's loop) [simulated s]
 GROUND_LOST_S, GROUND_LAND_S = 1.0, 2.0  # mav3's ground-link timeouts [s]
+STALL_S = 2.0  # board silence / set-point loss timeouts: the machine's load stalls processes
 FENCE_M = 1.2  # mav4's geofence radius; its target lies beyond it
 TILT_DEG = 4.0  # mav5's tilt limit; its 2 m move needs more
 
@@ -96,7 +98,9 @@ def _config(v: Vehicle):
         update={
             "name": f"mav{v.sysid}",
             "sysid": v.sysid,
-            "board": base.board.model_copy(update={"protocol": BoardProtocol.MAVLINK}),
+            "board": base.board.model_copy(
+                update={"protocol": BoardProtocol.MAVLINK, "silent_timeout_s": STALL_S}
+            ),
             "px4flow": base.px4flow.model_copy(update={"url": ""}),
             "camera": base.camera.model_copy(update={"fps": FPS}),
             "onboard": base.onboard.model_copy(
@@ -160,6 +164,7 @@ def flight(tmp_path_factory) -> dict[str, Vehicle]:
     conf = SimConfig(
         speed=SPEED, bind_base_port=0, api_base_port=api, gcs_port=0,
         camera_base_port=cams, render_workers=0,
+        setpoint_timeout_s={v.sysid: STALL_S for v in vs},
     )  # fmt: skip
     sim = SimServer(world, conf, cfgs)
     # the renderer's kernels load (or compile) here, not in the simulator's thread: there the
@@ -263,7 +268,7 @@ def test_silent_board_lands_on_the_estimate_and_summarises(flight):
     v = flight["board"]
     # LAND once the board counts as silent; the autopilot ignores everything (the fault), so
     # the disarm goes unanswered and its own set-point-loss failsafe lands the vehicle
-    _finished(v, "flight board silent", default_vehicle().board.silent_timeout_s, disarmed=False)
+    _finished(v, "flight board silent", STALL_S, disarmed=False)
 
 
 def test_ground_link_lost_lands_after_its_two_timeouts(flight):
