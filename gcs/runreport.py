@@ -491,13 +491,22 @@ GLOSSARY = [
 
 
 def verdict(run: Run, rows: list[dict[str, Any]]) -> str:
-    """One sentence: did the mission do what it was asked (every vehicle landed normally, and
-    with ground truth: each kept its target, true error mean <= ``TRUE_ERROR_OK_M``)?"""
-    problems = []
-    for r in rows:
-        if r["final_mode"] != "landed":
-            problems.append(f"{r['vehicle']} ended in mode {r['final_mode'] or 'unknown'}")
-    for f in formation(run):
+    """One sentence: did the mission do what it was asked?  With the demo's true errors
+    (``formation.json``): every vehicle kept its target (true error mean <=
+    ``TRUE_ERROR_OK_M``), none crashed, all landed.  Without them only the landings are known."""
+    landed = [f"{r['vehicle']} ended in mode {r['final_mode'] or 'unknown'}"
+              for r in rows if r["final_mode"] != "landed"]  # fmt: skip
+    n = len(rows)
+    form = formation(run)
+    if not form:
+        if landed:
+            return ("**Not all vehicles landed**: " + "; ".join(landed)
+                    + " (no ground-truth targets in this run to check).")  # fmt: skip
+        return (
+            f"**All {n} vehicles landed normally** (no ground-truth targets in this run to check)."
+        )
+    problems = list(landed)
+    for f in form:
         if f.get("crashed"):
             problems.append(f"{f['vehicle']} crashed")
         elif f.get("mean_error_m") is not None and f["mean_error_m"] > TRUE_ERROR_OK_M:
@@ -505,15 +514,12 @@ def verdict(run: Run, rows: list[dict[str, Any]]) -> str:
                 f"{f['vehicle']} missed its target (true error mean {f['mean_error_m']:.2f} m > "
                 f"{TRUE_ERROR_OK_M:g} m)"
             )
-    n = len(rows)
     if problems:
         return "**Mission not accomplished**: " + "; ".join(problems) + "."
-    if formation(run):
-        return (
-            f"**Mission accomplished**: all {n} vehicles flew their targets (true error mean "
-            f"<= {TRUE_ERROR_OK_M:g} m each) and landed."
-        )
-    return f"**All {n} vehicles landed normally** (no ground truth to check their targets)."
+    return (
+        f"**Mission accomplished**: all {n} vehicles flew their targets (true error mean "
+        f"<= {TRUE_ERROR_OK_M:g} m each) and landed."
+    )
 
 
 _TRANSITION = re.compile(r"^t=(?P<t>-?[\d.]+)s (?P<rest>.*)$")

@@ -251,8 +251,8 @@ def test_report_markdown_says_the_outcome_first_and_defines_its_measures(process
     res = write_report(process_run)
     md = (process_run.path / "report.md").read_text().splitlines()
     assert md[0].startswith("# Run report")
-    # no formation.json (no true errors) and the logs end in track: not "accomplished"
-    assert md[2].startswith("**Mission not accomplished**: follower ended in mode track")
+    # no formation.json (no true errors) and the logs end in track
+    assert md[2].startswith("**Not all vehicles landed**: follower ended in mode track")
     assert md[2] == res["verdict"]
     text = "\n".join(md)
     assert "t = simulated time − 101.00 s" in text
@@ -274,3 +274,19 @@ def test_logs_follow_a_simulator_that_slips_behind_real_time():
     assert v.to_sim(np.array([10.0, 19.9, 25.0])) == pytest.approx(
         [55.0, 59.95, 65.05]
     )  # constant beyond the end
+
+
+def test_verdict_from_the_true_errors(process_run):
+    from gcs.runreport import verdict
+
+    run = process_run
+    rows = [{"vehicle": v.name, "final_mode": "landed"} for v in run.vehicles]
+    form = [{"vehicle": "leader", "mean_error_m": 0.05, "crashed": False},
+            {"vehicle": "follower", "mean_error_m": 0.44, "crashed": False}]  # fmt: skip
+    (run.path / "formation.json").write_text(json.dumps(form))
+    assert verdict(run, rows) == (
+        "**Mission not accomplished**: follower missed its target (true error mean 0.44 m > 0.3 m)."
+    )
+    form[1]["mean_error_m"] = 0.1
+    (run.path / "formation.json").write_text(json.dumps(form))
+    assert verdict(run, rows).startswith("**Mission accomplished**: all 2 vehicles")
