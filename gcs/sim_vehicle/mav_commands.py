@@ -224,6 +224,8 @@ class CommandService(VehicleCore):
         msgid = int(msgid_f)
         if msgid not in self._producers():
             return mv.MAV_RESULT_DENIED
+        if addr not in self.peer_table and addr not in self.destinations:
+            return mv.MAV_RESULT_TEMPORARILY_REJECTED  # no room for another peer's link
         link = self.link_intervals.setdefault(addr, {})
         due = self._link_due.setdefault(addr, {})
         if us == -1:

@@ -1,11 +1,17 @@
 """Bounded telemetry peers of the simulated autopilot (gcs.links.mav.peers): spoofed datagrams
 from thousands of source ports make no peer and keep no per-address state; valid senders are
-admitted up to the bound, kept while heard, and dropped (with their link intervals) when silent."""
+admitted up to the bound, kept while heard, and dropped (with their link intervals) when silent.
+The ground station keeps no parser per spoofed source address either."""
 
 from __future__ import annotations
 
+import socket
+import time
+
 from pymavlink.dialects.v20 import common as mv
 
+from gcs.experiments.launch import free_port
+from gcs.links.ground import GroundStation
 from gcs.sim_vehicle.mavlink_vehicle import MavlinkVehicle, VehicleOptions
 from gcs.sim_vehicle.world import World
 
@@ -70,3 +76,19 @@ def test_peers_are_bounded_and_expire():
     assert list(v.peers) == [GCS] and v.link_intervals == {}
     v.receive(_heartbeat(200), ("10.0.0.9", 31000))  # room again
     assert len(v.peers) == 2
+
+
+def test_ground_keeps_no_state_per_spoofed_address():
+    port = free_port()
+    with GroundStation([f"udpin:127.0.0.1:{port}"], keys={}, heartbeat_hz=0.1) as gs:
+        for i in range(2000):  # garbage, or the start of a frame that never completes
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.sendto(b"\xfd\x09" if i % 2 else b"x", ("127.0.0.1", port))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as real:
+            src = mv.MAVLink(None, srcSystem=3, srcComponent=1)
+            real.sendto(src.heartbeat_encode(2, 12, 0, 0, 3).pack(src), ("127.0.0.1", port))
+            assert 3 in gs.wait_for([3], 5.0)
+        end = time.monotonic() + 5
+        while gs.bad_data == 0 and time.monotonic() < end:  # the reader got the garbage too
+            time.sleep(0.01)
+        assert len(gs._senders) == 1 and gs.bad_data > 0

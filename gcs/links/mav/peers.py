@@ -83,11 +83,6 @@ class PeerTable:
         else:
             self._stranger = None
 
-    def reset_parsers(self) -> None:
-        """New parsers for everyone (e.g. the signing key changed)."""
-        self._parsers = {a: self.new_parser() for a in self._parsers}
-        self._stranger = None
-
     def expire(self, now: float) -> list[Hashable]:
         """Drop peers not heard for ``timeout_s``; the addresses dropped."""
         gone = [a for a, t in self.last_heard.items() if now - t > self.timeout_s]

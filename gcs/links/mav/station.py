@@ -6,7 +6,10 @@ every link with pymavlink's MAVLink 2 codec (:mod:`gcs.links.mav.dialect`); a ti
 the station's HEARTBEAT (1 Hz) and TIMESYNC probes (1 Hz, for latency).
 
 Replies go back to the address each vehicle was last heard from, so many vehicles can share one
-``udpin`` socket (PX4 SITL addressing: vehicle k sends to 14540+k-1 and to 14550).  Signing: per
+``udpin`` socket (PX4 SITL addressing: vehicle k sends to 14540+k-1 and to 14550).  A source
+address gets a parser of its own once a valid frame came from it (at most
+:data:`MAX_SENDERS`, forgotten after :data:`SENDER_TIMEOUT_S` of silence); everything else is
+parsed by one shared parser, so datagrams from spoofed source ports cost no memory.  Signing: per
 vehicle keys (:mod:`gcs.links.signing`); for a vehicle with a key every message to it is signed
 and every message from it must carry a valid signature — unsigned or badly signed messages are
 dropped and counted.
@@ -33,6 +36,7 @@ from gcs.links import signing as sg
 from gcs.links.mav import timesync
 from gcs.links.mav.dialect import mavlink
 from gcs.links.mav.params import Param, ParamEncoding
+from gcs.links.mav.peers import PeerTable
 from gcs.links.mav.telemetry import StreamStats, VehicleState, refresh_detections, update_state
 from gcs.links.mav.timesync import TimesyncProbe
 from gcs.links.transport import PacketLink, open_link
@@ -42,6 +46,15 @@ log = logging.getLogger(__name__)
 GCS_SYSID = 255
 GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
 DEFAULT_URL = "udpin:0.0.0.0:14550"
+MAX_SENDERS = 1024
+"""Source addresses with a parser of their own (module docstring)."""
+SENDER_TIMEOUT_S = 30.0
+
+
+def _new_parser() -> Any:
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    return p
 
 
 class _Vehicle:
@@ -111,7 +124,9 @@ class StationCore:
         self.heartbeat_hz = heartbeat_hz
         self.timesync = timesync
         self._links: list[PacketLink] = []
-        self._parsers: dict[tuple[int, Any], Any] = {}
+        # a parser per sender that sent a valid frame (bounded, expiring); any other datagram
+        # (garbage, spoofed source ports) goes through one shared parser: no state per address
+        self._senders = PeerTable(_new_parser, timeout_s=SENDER_TIMEOUT_S, max_peers=MAX_SENDERS)
         self._vehicles: dict[int, _Vehicle] = {}
         self._subs: list[_Sub] = []
         self._lock = threading.RLock()
@@ -170,16 +185,15 @@ class StationCore:
                 if link is None:
                     continue
                 for data, addr in link.recv():
-                    parser = self._parsers.get((idx, addr))
-                    if parser is None:
-                        parser = mavlink.MAVLink(None)
-                        parser.robust_parsing = True
-                        self._parsers[(idx, addr)] = parser
+                    parser = self._senders.parser_for((idx, addr))
                     try:
                         msgs = parser.parse_buffer(data) or []
                     except Exception:  # a codec error must not kill the reader
                         self.bad_data += 1
+                        self._senders.replace_parser((idx, addr))
                         continue
+                    valid = any(m.get_type() != "BAD_DATA" for m in msgs)
+                    self._senders.parsed((idx, addr), parser, valid, time.monotonic())
                     for m in msgs:
                         try:
                             self._handle(m, link, addr)
