@@ -161,6 +161,23 @@ def test_telemetry_attitude_position_distance_health(env: Env):
     assert armed is False
 
 
+def test_all_params_equal_the_ground_stations(env: Env):
+    """MAVSDK's whole download equals gcs.links.ground's (integers bytewise for both)."""
+    from gcs.links.ground import GroundStation
+
+    got = env.loop.run(ParamAsync(env.system).get_all_params(), 30)
+    theirs = {p.name: p.value for p in got.int_params} | {p.name: p.value for p in got.float_params}
+    with GroundStation([f"udpout:127.0.0.1:{env.bind_port}"], keys={}) as gs:
+        gs.require([1], 10)
+        ours = {n: p.value for n, p in gs.param_list(1).items()}
+    assert theirs.keys() == ours.keys()
+    assert all(theirs[n] == pytest.approx(v, rel=1e-6) for n, v in ours.items()), theirs
+    assert (
+        isinstance(theirs["SYS_AUTOSTART"], int)
+        and theirs["SYS_AUTOSTART"] == ours["SYS_AUTOSTART"]
+    )
+
+
 def test_params_float_and_int_round_trip(env: Env):
     par = ParamAsync(env.system)
 
