@@ -29,7 +29,7 @@ import typer
 
 from gcs.cli import ground_common as gc
 from gcs.cli.common import EXIT_FAILURE, err_console, print_json
-from gcs.cli.tables import Col, print_table
+from gcs.cli.tables import Col, WideOpt, print_table
 
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
@@ -52,6 +52,7 @@ def _run(
     json_out: bool,
     params_for=None,
     component: int = 1,
+    wide: bool = False,
 ) -> None:
     from gcs.links.ground import CommandResult, spread_s
 
@@ -111,6 +112,7 @@ def _run(
                 for r in rows
             ],
             title=f"{what}: {sum(r.ok for r in rows)}/{len(rows)} ok",
+            wide=wide,
         )
         if len(rows) > 1:
             err_console.print(f"sent to {len(rows)} vehicles within {1000 * spread:.2f} ms")
@@ -133,8 +135,10 @@ def _fixed(name: str, command: int, params: list[float], doc: str):
         timeout: float = gc.TimeoutOpt,
         retries: int = gc.RetriesOpt,
         json_out: bool = gc.JsonOpt,
+        wide: bool = WideOpt,
     ) -> None:
-        _run(name, command, params, connect, sysid, all_, wait, keys, timeout, retries, json_out)
+        _run(name, command, params, connect, sysid, all_, wait, keys, timeout, retries, json_out,
+             wide=wide)  # fmt: skip
 
     run.__name__ = run.__qualname__ = name
     run.__doc__ = doc
@@ -173,6 +177,7 @@ def takeoff(
     timeout: float = gc.TimeoutOpt,
     retries: int = gc.RetriesOpt,
     json_out: bool = gc.JsonOpt,
+    wide: bool = WideOpt,
 ) -> None:
     """Take off (MAV_CMD_NAV_TAKEOFF); arm first."""
 
@@ -190,7 +195,7 @@ def takeoff(
         return [0, 0, 0, math.nan, math.nan, math.nan, p7]
 
     _run("takeoff", MAV_CMD_NAV_TAKEOFF, [], connect, sysid, all_, wait, keys, timeout,
-         retries, json_out, params_for=params_for)  # fmt: skip
+         retries, json_out, params_for=params_for, wide=wide)  # fmt: skip
 
 
 def land(
@@ -205,10 +210,12 @@ def land(
     timeout: float = gc.TimeoutOpt,
     retries: int = gc.RetriesOpt,
     json_out: bool = gc.JsonOpt,
+    wide: bool = WideOpt,
 ) -> None:
     """Land where the vehicle is (MAV_CMD_NAV_LAND)."""
     _run("land", MAV_CMD_NAV_LAND, [0, 0, 0, math.nan, math.nan, math.nan, math.nan], connect,
-         sysid, all_, wait, keys, timeout, retries, json_out, component=component)  # fmt: skip
+         sysid, all_, wait, keys, timeout, retries, json_out, component=component,
+         wide=wide)  # fmt: skip
 
 
 def register(root: typer.Typer) -> None:

@@ -22,7 +22,7 @@ import typer
 
 from gcs.cli import ground_common as gc
 from gcs.cli.common import EXIT_FAILURE, console, err_console, print_json
-from gcs.cli.tables import Col, print_table
+from gcs.cli.tables import Col, WideOpt, print_table
 from gcs.errors import DataError, UsageError
 
 app = typer.Typer(
@@ -77,6 +77,7 @@ def list_(
     encoding: str | None = EncodingOpt,
     timeout: float = typer.Option(5.0, "--timeout", min=0.5, help="Whole download limit [s]."),
     json_out: bool = gc.JsonOpt,
+    wide: bool = WideOpt,
 ) -> None:
     """Download and show every parameter."""
     with gc.station(connect, keys, param_encoding=_enc(encoding)) as gs:
@@ -106,7 +107,8 @@ def list_(
             if fnmatch.fnmatchcase(n, pat)
         ]
         print_table([Col("sysid", "right"), "name", Col("value", "right"), "type"], rows,
-                    title=f"parameters of vehicle {', '.join(map(str, sorted(ok)))}")  # fmt: skip
+                    title=f"parameters of vehicle {', '.join(map(str, sorted(ok)))}",
+                    wide=wide)  # fmt: skip
         err_console.print(
             ", ".join(f"vehicle {s}: {len(ps)} parameters" for s, ps in sorted(ok.items()))
         )
