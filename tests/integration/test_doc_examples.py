@@ -257,11 +257,31 @@ def test_ground_md_planned_upload(sim_session):
         _run_example(c)
 
 
+def _complete(text: str) -> bool:
+    """A whole command, not a prose reference: no placeholder (``FILE``, ``S``, ``…``,
+    alternatives), its required arguments given (click parses it) and its scenario files
+    there."""
+    from typer._click import ClickException  # typer's bundled click: its parse errors
+
+    if re.search(r"[…|\[{<]|\b[A-Z][A-Z_]*\b", text):
+        return False
+    words = shlex.split(text)[1:]
+    if any(w.endswith(".toml") and not (ROOT / w).is_file() for w in words):
+        return False
+    cmd, rest = _root(), list(words)
+    while rest and hasattr(cmd, "commands") and rest[0] in cmd.commands:
+        cmd = cmd.commands[rest.pop(0)]
+    try:
+        cmd.make_context("gcs", rest, resilient_parsing=False)
+    except ClickException:
+        return False
+    return not hasattr(cmd, "commands")
+
+
 def _slow_examples() -> list[DocCommand]:
     out = []
     for c in doc_commands():
-        concrete = not re.search(r"[…|\[{<]|\b[A-Z][A-Z_]+\b", c.text)
-        example = c.fenced or (c.file == "BENCHMARKS.md" and concrete)
+        example = c.fenced or (c.file == "BENCHMARKS.md" and _complete(c.text))
         if example and c.text.startswith(SLOW) and c.file != "GROUND.md":
             out.append(c)
     seen: dict[str, DocCommand] = {}
