@@ -40,9 +40,11 @@ def _text(c: Cell) -> Text:
     return c.copy() if isinstance(c, Text) else Text(str(c))
 
 
-def _indent(widths: list[int]) -> int:
-    """Indent of a row's continuation lines: under the first column if it is narrow."""
-    return widths[0] + GAP if widths[0] + GAP <= 14 else 4
+def _indent(widths: list[int], width: int | None) -> int:
+    """Indent of a row's continuation lines: under the first column if it is narrow (at
+    most 14 characters and a third of the width), else 4 (or less on a very narrow one)."""
+    limit = 14 if width is None else min(14, width // 3)
+    return widths[0] + GAP if widths[0] + GAP <= limit else min(4, limit)
 
 
 def _groups(widths: list[int], width: int | None) -> list[list[int]]:
@@ -51,7 +53,7 @@ def _groups(widths: list[int], width: int | None) -> list[list[int]]:
     n = len(widths)
     if width is None or sum(widths) + GAP * (n - 1) <= width:
         return [list(range(n))]
-    indent = _indent(widths)
+    indent = _indent(widths, width)
     groups: list[list[int]] = [[0]]
     used = widths[0]
     for i in range(1, n):
@@ -86,11 +88,11 @@ def render(
         t = Text(title, style="bold")
         out.extend(t.wrap(con, width) if width else [t])
     groups = _groups(widths, width)
-    indent = _indent(widths)
+    indent = _indent(widths, width)
     for gi, g in enumerate(groups):  # a part wider than the width has one column: wrap it
         pad = 0 if gi == 0 else indent
         if width is not None and pad + widths[g[0]] > width and len(g) == 1:
-            widths[g[0]] = max(8, width - pad)
+            widths[g[0]] = max(1, width - pad)
 
     def line(parts: list[Text], gi: int) -> list[Text]:
         g = groups[gi]
@@ -172,9 +174,8 @@ def print_rich_table(table: Any, *, wide: bool = False, console: Console | None 
             return str(c)
 
     cols = [Col(str(c.header), "right" if c.justify == "right" else "left") for c in table.columns]
-    n = max((len(c._cells) for c in table.columns), default=0)
-    rows = [
-        [cell(c._cells[i]) if i < len(c._cells) else "" for c in table.columns] for i in range(n)
-    ]
+    columns = [list(c.cells) for c in table.columns]
+    n = max((len(c) for c in columns), default=0)
+    rows = [[cell(c[i]) if i < len(c) else "" for c in columns] for i in range(n)]
     title = table.title if isinstance(table.title, str) else None
     print_table(cols, rows, title=title, wide=wide, header=table.show_header, console=console)

@@ -227,7 +227,7 @@ def _live(board, duration: float) -> None:
         try:
             while time.monotonic() < end:
                 t = render()
-                pairs = [f"{c.header}={Text.from_markup(str(c._cells[0])).plain}"
+                pairs = [f"{c.header}={Text.from_markup(str(next(iter(c.cells)))).plain}"
                          for c in t.columns]  # fmt: skip
                 err_console.print("  ".join(pairs), highlight=False, soft_wrap=True)
                 time.sleep(min(1.0, max(0.0, end - time.monotonic())))

@@ -91,3 +91,23 @@ def test_any_table_fits_and_keeps_its_cells(cells, width):
     joined = "".join(lines).replace(" ", "")
     for c in cells:
         assert c in joined
+
+
+def test_a_rich_table_prints_the_same_way():
+    from rich.table import Table
+
+    from gcs.cli.tables import print_rich_table
+
+    t = Table(title="Table 1")
+    t.add_column("d_o [m]", justify="right")
+    t.add_column("result")
+    t.add_row("0.18", "[green]ok[/]")
+    t.add_row("0.5", "[bold red]FAILED[/] no ACK")
+    buf = io.StringIO()
+    print_rich_table(t, console=Console(file=buf, width=80))
+    assert buf.getvalue().splitlines() == [
+        "Table 1",
+        "d_o [m]  result",
+        "   0.18  ok",
+        "    0.5  FAILED no ACK",
+    ]
