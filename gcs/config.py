@@ -229,6 +229,42 @@ class CameraMount(_Model):
         return rotation_zyx(r, p, y) @ _FACING[self.facing]
 
 
+class CameraSimConfig(_Model):
+    """How ``gcs sim`` images this camera (gcs.sim_vehicle.render.camera_model).  ``model``
+    "realistic" (the defaults below: the Caspa camera in an indoor lab) or "sharp" (no blur,
+    no motion, flat, fixed exposure, additive noise of 2 grey levels: flatters the detector);
+    the other fields tune the realistic model."""
+
+    model: Literal["realistic", "sharp"] = Field("realistic", description="Camera model.")
+    optics_blur_sigma_px: float = Field(0.7, ge=0, le=5, description="Lens blur sigma [px].")
+    focus_distance_m: float = Field(2.0, gt=0.05, le=1000, description="Focus distance [m].")
+    aperture_diameter_m: float = Field(
+        1.25e-3, ge=0, le=0.05, description="Lens aperture diameter (defocus; 0 = none) [m]."
+    )
+    vignetting_corner_fraction: float = Field(
+        0.25, ge=0, le=0.9, description="Darkening in the image corners (fraction)."
+    )
+    motion_blur: bool = Field(True, description="Blur by image motion during the exposure.")
+    read_noise_grey: float = Field(
+        1.5, ge=0, le=20, description="Read noise at unity gain [grey levels]."
+    )
+    conversion_gain_grey_per_electron: float = Field(
+        0.04, ge=0, le=1, description="Grey levels per photo-electron at unity gain (shot noise)."
+    )
+    scene_exposure_s: float = Field(
+        0.07, gt=0, le=1, description="Exposure at which the scene shows its nominal levels [s]."
+    )
+    exposure_max_s: float = Field(0.02, gt=0, le=1, description="Longest exposure time [s].")
+    gain_max: float = Field(4.0, ge=1, le=64, description="Highest analog gain.")
+    auto_exposure: bool = Field(True, description="Auto exposure (else a fixed exposure).")
+    ae_target_grey: float = Field(
+        110.0, ge=10, le=245, description="Auto exposure's target mean grey level."
+    )
+    ae_time_constant_s: float = Field(
+        0.25, ge=0, le=30, description="Auto exposure's lag (first-order time constant) [s]."
+    )
+
+
 class CameraConfig(_Model):
     source: str = Field(
         min_length=1,
@@ -238,6 +274,7 @@ class CameraConfig(_Model):
     calibration: ExistingFile = Field(description="ROS camera_info or OpenCV YAML file.")
     fps: float = Field(30.0, gt=0, description="Frame rate the loop expects [Hz].")
     mount: CameraMount = CameraMount()
+    sim: CameraSimConfig = CameraSimConfig()
 
 
 class PatternConfig(_Model):

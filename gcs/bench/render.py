@@ -16,13 +16,14 @@ from gcs.sim_vehicle.render import (
     render,
     replace_options,
 )
+from gcs.sim_vehicle.render.camera_model import CameraModelParams
 from gcs.vision.camera import CameraModel
 from gcs.vision.pattern import PatternGeometry
 
 
 def render_times(frames: int = 200, seed: int = 0) -> list[dict]:
-    """Time :func:`~gcs.sim_vehicle.render.render` (one core) on typical simulator frames; one dict per case with
-    ``min_ms``, ``median_ms`` and ``p99_ms`` (used by ``gcs bench render`` and docs/BENCHMARKS.md)."""
+    """Time :func:`~gcs.sim_vehicle.render.render` (one core) on typical simulator frames; one
+    dict per case with ``min_ms``, ``median_ms`` and ``p99_ms`` (``gcs bench render``)."""
     K = np.array([[424.6, 0.0, 321.3], [0.0, 425.1, 238.9], [0.0, 0.0, 1.0]])
     dist = np.array([-0.301, 0.0987, 0.00041, -0.00027, -0.0142])
     cam640 = CameraModel(640, 480, K, dist, "caspa_640x480")
@@ -34,6 +35,10 @@ def render_times(frames: int = 200, seed: int = 0) -> list[dict]:
     noisy = RenderOptions(background=110, noise_std=2.0, shot_noise=0.02, blur_sigma=0.6,
                           gradient=0.1)  # fmt: skip
     clutter = replace_options(noisy, clutter=random_clutter(20, 640, 480, rng))
+    model = CameraModelParams()
+    realistic = model.options(
+        RenderOptions(background=110, gradient=0.1), model.steady_exposure(110)
+    )
 
     def poses(n: int, dmin: float, dmax: float) -> list[PatternPose]:
         out = []
@@ -62,14 +67,22 @@ def render_times(frames: int = 200, seed: int = 0) -> list[dict]:
             poses(10, 1.5, 5.0),
             noisy,
         ),
+        (
+            "640x480, 5 patterns 1-3 m, realistic camera model, 3 px motion",
+            cam640,
+            poses(5, 1.0, 3.0),
+            realistic,
+        ),
     ]
+    motion = np.tile([3.0, 1.0], (5, 1))  # image motion during the exposure [px]
     results = []
     for name, cam, pats, opts in cases:
-        render(cam, pats, opts, rng)  # warm-up (JIT cache load, maps)
+        m = motion if opts is realistic else None
+        render(cam, pats, opts, rng, motion_px=m)  # warm-up (JIT cache load, maps)
         ts = np.empty(frames)
         for k in range(frames):
             t0 = time.perf_counter()
-            render(cam, pats, opts, rng)
+            render(cam, pats, opts, rng, motion_px=m)
             ts[k] = time.perf_counter() - t0
         results.append(
             {

@@ -472,7 +472,7 @@ def _bench_camera():
     cannot invert it."""
     from pathlib import Path
 
-    from gcs.sim_vehicle.camera import undistortion_map
+    from gcs.sim_vehicle.render import undistortion_map
     from gcs.vision.camera import CameraModel
 
     f = Path(__file__).resolve().parents[2] / "hil_configs" / "cameras" / "caspa_640x480.yaml"
@@ -505,7 +505,7 @@ def run_ids(
     both (a wrong ID is never acceptable)."""
     import numpy as np
 
-    from gcs.sim_vehicle.camera import PatternPose, RenderOptions, facing_rotation, render
+    from gcs.sim_vehicle.render import PatternPose, RenderOptions, facing_rotation, render
     from gcs.vision.detector import RingDetector
     from gcs.vision.pattern import PatternGeometry
 

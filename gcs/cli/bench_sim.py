@@ -18,6 +18,7 @@ import typer
 
 from gcs.cli.common import console, print_json
 from gcs.cli.progress import progress
+from gcs.errors import UsageError
 from gcs.experiments.launch import free_port_block
 
 
@@ -137,7 +138,9 @@ def _camera_reader(host: str, base: int, n: int, seconds: float, q) -> None:
     q.put((res, time.process_time() - c0))
 
 
-def _cameras(n: int, seconds: float, workers: int | None, supersample: int | None) -> dict:
+def _cameras(
+    n: int, seconds: float, workers: int | None, supersample: int | None, camera_model: str
+) -> dict:
     import resource
 
     import numpy as np
@@ -153,7 +156,7 @@ def _cameras(n: int, seconds: float, workers: int | None, supersample: int | Non
     base = free_port_block(n, socket.SOCK_STREAM)
     cfg = SimConfig(speed=1.0, duration_s=seconds + 4.0, bind_base_port=0, api_base_port=0,
                     gcs_port=0, camera_base_port=base, render_workers=workers,
-                    camera_supersample=supersample)  # fmt: skip
+                    camera_supersample=supersample, camera_model=camera_model)  # fmt: skip
     srv = SimServer(world, cfg)  # starts and warms up the render workers
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
@@ -175,7 +178,8 @@ def _cameras(n: int, seconds: float, workers: int | None, supersample: int | Non
     share = [c / (round((t1 - t0) * 30.0) + 1) if c > 1 else 0.0 for c, _w0, t0, _w1, t1 in res]
     main_cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
     wall = st["wall_s"]
-    return {"case": f"cameras {n} x 640x480@30", "sim_s": st["sim_s"], "wall_s": wall,
+    return {"case": f"cameras {n} x 640x480@30 ({camera_model})", "sim_s": st["sim_s"],
+            "wall_s": wall,
             "realtime_factor": st["sim_s"] / wall, "frames": cs["frames_sent"],
             "min_fps_per_camera": min(fps), "mean_fps_per_camera": sum(fps) / len(fps),
             "min_exposures_delivered": min(share),
@@ -199,8 +203,13 @@ def bench_sim(
     supersample: int | None = typer.Option(
         None, "--camera-supersample", help="S x S rays per boundary pixel (default: the stream's)."
     ),
+    camera_model: str = typer.Option(
+        "realistic", "--camera-model", help="Simulated cameras: realistic | sharp."
+    ),
 ) -> None:
     """Measure the simulator against the issue's targets."""
+    if camera_model not in ("realistic", "sharp"):
+        raise UsageError(f"--camera-model {camera_model}: expected realistic or sharp")
     cases = {c.strip() for c in only.split(",") if c.strip()}
     T = 3.0 if quick else 10.0
     results = []
@@ -214,7 +223,7 @@ def bench_sim(
             results.append(_telemetry(50, T))
         if "cameras" in cases:
             step.say("cameras")
-            results.append(_cameras(10, T, render_workers, supersample))
+            results.append(_cameras(10, T, render_workers, supersample, camera_model))
     if json_out:
         for r in results:
             print_json(r)

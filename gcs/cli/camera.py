@@ -1,4 +1,5 @@
-"""``gcs camera calibrate``: chessboard calibration -> ROS camera_info YAML (issue 3, item 5)."""
+"""``gcs camera``: ``list`` (V4L2 devices), ``test URL`` (format, frame rate, latency and a
+detection overlay PNG of any camera source), ``calibrate`` (chessboard -> ROS camera_info YAML)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from gcs.cli.common import console, err_console, print_json
 from gcs.cli.tables import print_rich_table
 from gcs.errors import UsageError
 
-app = typer.Typer(no_args_is_help=True, help="Camera calibration.")
+app = typer.Typer(no_args_is_help=True, help="Cameras: list devices, test a source, calibrate.")
 
 
 @app.command("calibrate")
@@ -68,3 +69,72 @@ def calibrate(
         f"dist={[round(float(d), 5) for d in cam.dist]}"
     )
     console.print(f"wrote {out}")
+
+
+@app.command("list")
+def list_cameras(
+    json_out: bool = typer.Option(False, "--json", help="Print a JSON list of devices."),
+) -> None:
+    """List the V4L2 video devices (/dev/video*) with their driver's names and URLs."""
+    from gcs.onboard.v4l2 import list_devices
+
+    devs = list_devices()
+    if json_out:
+        print_json(devs)
+        return
+    if not devs:
+        console.print("no V4L2 video devices (/dev/video*)")
+        return
+    for d in devs:
+        console.print(f"{d['url']:24s} {d['name']}", highlight=False)
+
+
+@app.command("test")
+def test_camera(
+    url: str = typer.Argument(
+        ...,
+        help="Camera URL (v4l2:/dev/video0?width=640&height=480&fps=30&format=GREY, a "
+        "video file, an image folder, sim://HOST:PORT).",
+    ),
+    frames: int = typer.Option(90, "--frames", help="Frames to read."),
+    calibration: Path | None = typer.Option(
+        None,
+        "--camera",
+        help="Camera calibration (ROS camera_info YAML) for the detector "
+        "(default: an ideal 70-degree lens of the frame's size).",
+    ),
+    outer_diameter: float = typer.Option(0.18, "--outer-diameter", help="Pattern d_o [m]."),
+    overlay: Path = typer.Option(
+        Path("camera-test.png"), "--overlay", help="Write the last frame with its detections."
+    ),
+    json_out: bool = typer.Option(False, "--json", help="Print the report as one JSON object."),
+) -> None:
+    """Open a camera, read FRAMES frames and report its format, frame rate and latency; run
+    the ring detector on them and write the last frame with its detections to a PNG."""
+    from gcs.cli.detect import _annotate
+    from gcs.onboard.camera_test import camera_test
+
+    if frames < 1:
+        raise UsageError(f"--frames: must be >= 1, got {frames}")
+    if not outer_diameter > 0:
+        raise UsageError(f"--outer-diameter: must be > 0 m, got {outer_diameter}")
+    res = camera_test(url, frames, calibration, outer_diameter)
+    _annotate(res.last_gray, res.detections, res.camera, res.geometry, overlay)
+    rep = {**res.report, "overlay": str(overlay)}
+    if json_out:
+        print_json(rep)
+        return
+    lat = rep["latency_ms_median"]
+    console.print(
+        f"{rep['url']}: {rep['width']}x{rep['height']} {rep['format'] or '?'}, "
+        f"{rep['frames']} frames ({rep['dropped']} dropped), {rep['fps']:.1f} fps measured"
+        + (f", latency {lat:.1f} ms median ({rep['timestamps']} timestamps)" if lat is not None
+           else "")
+        + (f", exposure {1e3 * rep['exposure_s']:.2f} ms" if rep["exposure_s"] else ""),
+        highlight=False, soft_wrap=True,
+    )  # fmt: skip
+    console.print(
+        f"detections in {rep['frames_with_detections']}/{rep['frames']} frames, "
+        f"{rep['detect_ms_median']:.2f} ms median; overlay {rep['overlay']}",
+        highlight=False, soft_wrap=True,
+    )  # fmt: skip

@@ -1,6 +1,8 @@
-"""``gcs detect``: find ring patterns in images, image folders and videos (issue 3, item 9).
+"""``gcs detect``: find ring patterns in images, image folders, videos and live cameras.
 
-Files given in order are one tracked sequence.  ``--json`` prints one object per frame and line:
+Files given in order are one tracked sequence; a camera URL (``v4l2:/dev/video0?...``,
+``sim://HOST:PORT``; gcs.onboard.camera_source) is read live until ``--frames`` frames or
+Ctrl-C.  ``--json`` prints one object per frame and line:
 ``{"source", "frame", "elapsed_ms", "detections": [{"id", "position", "normal", "pixel", "axes",
 "roundness", "quality"}]}`` (positions in metres in the camera optical frame, x right, y down,
 z forward; ``elapsed_ms`` is the detector's own time for the frame, without decoding).
@@ -19,9 +21,36 @@ from gcs.cli.common import EXIT_USAGE, console, err_console, print_json
 
 
 def register(root: typer.Typer) -> None:
-    root.command("detect", help="Find ring patterns (position, normal, ID) in images or videos.")(
-        detect
-    )
+    root.command(
+        "detect", help="Find ring patterns (position, normal, ID) in images, videos or cameras."
+    )(detect)
+
+
+LIVE_SCHEMES = ("v4l2:", "sim://")
+
+
+def _live_frames(url: str, frames: int):
+    """vision.frames.Frame items read from the camera at ``url`` (``frames`` = 0: until
+    Ctrl-C); a camera that stops raises LinkError (one line, exit 1)."""
+    from gcs.clock import WallClock
+    from gcs.onboard.camera_source import open_camera
+    from gcs.vision.frames import Frame
+
+    cam = open_camera(url, WallClock())
+    try:
+        n = 0
+        while frames == 0 or n < frames:
+            f = cam.read()
+            if f is None:
+                if getattr(cam, "ended", True):
+                    return
+                continue  # a dropped frame
+            n += 1
+            yield Frame(url, f.seq, f.gray)
+    except KeyboardInterrupt:
+        return
+    finally:
+        cam.close()
 
 
 def _annotate(img, dets, camera, geometry, out: Path) -> None:
@@ -57,11 +86,18 @@ def _annotate(img, dets, camera, geometry, out: Path) -> None:
             1,
             cv2.LINE_AA,
         )
-    cv2.imwrite(str(out), vis)
+    if not cv2.imwrite(str(out), vis):
+        from gcs.errors import UsageError
+
+        raise UsageError(f"{out}: cannot write the PNG")
 
 
 def detect(
-    files: list[Path] = typer.Argument(..., help="Images, image folders or videos (one sequence)."),
+    files: list[str] = typer.Argument(
+        ...,
+        help="Images, image folders or videos (one sequence), or one camera URL (v4l2:/dev/"
+        "video0?width=640&height=480&fps=30&format=GREY, sim://HOST:PORT).",
+    ),
     camera: Path = typer.Option(..., "--camera", help="Camera calibration (ROS camera_info YAML)."),
     outer_diameter: float = typer.Option(..., "--outer-diameter", help="Pattern d_o [m]."),
     inner_diameter: float | None = typer.Option(
@@ -72,6 +108,9 @@ def detect(
     annotate: Path | None = typer.Option(
         None, "--annotate", help="Write annotated frames (PNG) into this folder."
     ),
+    frames: int = typer.Option(
+        0, "--frames", help="Camera URL: stop after this many frames (0 = until Ctrl-C)."
+    ),
 ) -> None:
     from gcs.errors import UsageError
     from gcs.vision.camera import CameraModel
@@ -81,6 +120,11 @@ def detect(
 
     if patterns < 0:
         raise UsageError(f"--patterns: must be >= 0, got {patterns}")
+    if frames < 0:
+        raise UsageError(f"--frames: must be >= 0, got {frames}")
+    urls = [f for f in files if f.startswith(LIVE_SCHEMES)]
+    if urls and len(files) > 1:
+        raise UsageError(f"{urls[0]}: a camera URL must be the only input")
     cam = CameraModel.load(camera)
     try:
         geo = PatternGeometry(outer_diameter, inner_diameter)
@@ -93,7 +137,8 @@ def detect(
             raise UsageError(f"{annotate}: cannot create folder: {e.strerror}") from e
     det = RingDetector(cam, geo, max_patterns=None if patterns == 0 else patterns)
     bad = 0
-    for item in iter_frames(files):
+    source = _live_frames(urls[0], frames) if urls else iter_frames([Path(f) for f in files])
+    for item in source:
         if isinstance(item, BadInput):
             bad += 1
             err_console.print(

@@ -34,11 +34,17 @@ def table1(
     cameras: Path = typer.Option(
         None, "--cameras", help="Folder with caspa_752x480.yaml / caspa_640x480.yaml."
     ),
+    camera_model: str = typer.Option(
+        "realistic",
+        "--camera-model",
+        help="Simulated camera: realistic (lens blur and defocus, vignetting, shot + read "
+        "noise at the auto exposure's gain) | sharp (flat, additive noise only).",
+    ),
 ) -> None:
     """Paper Table 1: a 0.18 m pattern on the optical axis, rendered through the Caspa lens at
     four resolutions; L_e and L_delta after the least-squares scale correction, next to the
     paper's values."""
-    from gcs.experiments.table1 import DISTANCES, table1_rows
+    from gcs.experiments.table1 import DISTANCES, camera_options, table1_rows
 
     res_list = [r.strip() for r in resolutions.split(",") if r.strip()]
     for r in res_list:
@@ -51,6 +57,8 @@ def table1(
         raise UsageError(f"--distances: expected numbers like 0.5,1,2, got {distances!r}") from None
     if not all(d > 0 for d in dist):
         raise UsageError("--distances: must be > 0 m")
+    if camera_model not in ("realistic", "sharp"):
+        raise UsageError(f"--camera-model {camera_model}: expected realistic or sharp")
     if frames < 2:
         raise UsageError(f"--frames: need at least 2, got {frames}")
     if out is not None:
@@ -64,7 +72,9 @@ def table1(
             if not json_out and not err_console.is_terminal:
                 err_console.print(f"  {msg}", highlight=False)
 
-        rows = table1_rows(frames, seed, res_list, dist, cameras, progress=report)
+        rows = table1_rows(
+            frames, seed, res_list, dist, cameras, camera_options(camera_model), progress=report
+        )
     keys = ("resolution", "distance_m", "L_e_cm", "L_delta_pct", "paper_L_e_cm",
             "paper_L_delta_pct", "detection_rate")  # fmt: skip
     if out is not None:

@@ -59,6 +59,12 @@ def hover(
         False, "--inprocess", help="Fast in-process harness (synthetic detections) instead."
     ),
     seed: int = typer.Option(0, "--seed", help="Random seed."),
+    camera_model: str = typer.Option(
+        "realistic",
+        "--camera-model",
+        help="Simulated cameras: realistic (blur, motion blur, auto exposure, shot + read "
+        "noise) | sharp (flat, still, additive noise: flatters the detector).",
+    ),
     out: Path | None = typer.Option(
         None, "--out", help="Output folder (default runs/STAMP-hover/): CSV, PNG, run dirs."
     ),
@@ -72,6 +78,8 @@ def hover(
             raise UsageError(f"--case {c}: unknown (one of {', '.join(CASES)})")
     if window > duration:
         raise UsageError(f"--window {window} longer than --duration {duration}")
+    if camera_model not in ("realistic", "sharp"):
+        raise UsageError(f"--camera-model {camera_model}: expected realistic or sharp")
     if board not in ("mavlink", "mikrokopter"):
         raise UsageError(f"--board {board}: expected mavlink or mikrokopter")
     if not speed > 0:
@@ -79,7 +87,10 @@ def hover(
     w = _vec3(wind, "--wind")
     out = out or runs_root() / f"{time.strftime('%Y%m%d-%H%M%S')}-hover"
     out.mkdir(parents=True, exist_ok=True)
-    mode = "in-process (synthetic detections)" if inprocess else f"processes ({board})"
+    mode = (
+        "in-process (synthetic detections)" if inprocess
+        else f"processes ({board}, {camera_model} cameras)"
+    )  # fmt: skip
     err_console.print(f"gcs experiment hover: mode {mode}, output {out}")
 
     def _term(*_):
@@ -103,7 +114,7 @@ def hover(
             else:
                 r, traces, _ = run_case_processes(
                     c, board=board, duration_s=duration, window_s=window, speed=speed,
-                    seed=seed, wind=wind_cfg, run_dir=out / c,
+                    seed=seed, wind=wind_cfg, run_dir=out / c, camera_model=camera_model,
                 )  # fmt: skip
             rows.extend(r)
             plot_case(c, traces, out, window)

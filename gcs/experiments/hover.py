@@ -634,16 +634,22 @@ def run_case_processes(
     wind: dict | None = None,
     runs_root: Path = Path("runs"),
     run_dir: Path | None = None,
+    camera_model: str | None = None,
     **launch_kw: Any,
 ) -> tuple[list[dict], list[VehicleTrace], dict[str, Any]]:
     """Run one case as separate processes (``gcs sim`` + one ``gcs onboard run`` per MAV over
     MAVLink/UDP or MikroKopter/ptys, rendered ``sim://`` frames, the real detector), through
     :class:`gcs.experiments.launch.Launch`; statistics from the simulator's truth log over the
     last ``window_s`` before the first onboard ended.  ``launch_kw``: more
-    :class:`~gcs.experiments.launch.LaunchSpec` fields.  Returns (rows, traces, run.json)."""
+    :class:`~gcs.experiments.launch.LaunchSpec` fields; ``camera_model``: the simulated
+    cameras' model ("realistic" / "sharp"; None: the vehicle config's ``camera.sim.model``).
+    Returns (rows, traces, run.json)."""
     from gcs.experiments.launch import Launch, LaunchSpec, VehicleLaunch, read_truth
 
     base = base or default_vehicle()
+    if camera_model is not None:
+        sim = base.camera.sim.model_copy(update={"model": camera_model})
+        base = base.model_copy(update={"camera": base.camera.model_copy(update={"sim": sim})})
     vs, static, wind = case_setup(case, base, wind)
     spec = LaunchSpec(
         name=f"hover-{case}",

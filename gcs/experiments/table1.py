@@ -61,6 +61,20 @@ PAPER_RANGES_480 = {0.18: 3.5, 0.09: 2.0, 0.08: 1.5, 0.07: 1.0, 0.05: 0.5}
 REALISTIC = RenderOptions(
     background=110.0, noise_std=2.0, shot_noise=0.02, blur_sigma=0.6, gradient=0.1
 )
+"""The imaging the committed sensor-model constants were fitted on (``gcs experiment
+sensor-model``)."""
+
+SCENE = RenderOptions(background=110.0, gradient=0.1)
+"""Table 1's scene (mid-grey background, a 10 % illumination gradient) before the camera."""
+
+
+def camera_options(model: str = "realistic", scene: RenderOptions = SCENE) -> RenderOptions:
+    """``scene`` seen by the simulated camera ``model`` ("realistic" or "sharp",
+    gcs.sim_vehicle.render.camera_model) at the exposure its auto exposure settles at."""
+    from gcs.sim_vehicle.render.camera_model import CameraModelParams
+
+    params = CameraModelParams.named(model)
+    return params.options(scene, params.steady_exposure(scene.background))
 
 
 @dataclass(frozen=True)
@@ -185,12 +199,14 @@ def table1_rows(
     resolutions: Sequence[str] = RESOLUTIONS,
     distances: Sequence[float] = DISTANCES,
     cameras: Path | None = None,
-    options: RenderOptions = REALISTIC,
+    options: RenderOptions | None = None,
     jitter: Jitter = Jitter(),
     progress: Callable[[str], None] | None = None,
     constants: SensorConstants | None = None,
 ) -> list[dict]:
-    """Run the Table 1 experiment; one row per (resolution, distance)."""
+    """Run the Table 1 experiment; one row per (resolution, distance).  ``options``: the
+    imaging (default: the realistic camera model, :func:`camera_options`)."""
+    options = options if options is not None else camera_options()
     geometry = PatternGeometry(D_O)
     rows: list[dict] = []
     for res in resolutions:

@@ -17,12 +17,14 @@ class Frame:
     """One camera frame: ``gray`` HxW uint8, ``time_s`` capture time on the onboard clock [s],
     ``seq`` the source's frame counter (gaps are dropped frames), ``source_time_s`` the same
     instant on the source's own clock where it has one (the simulated exposure time of
-    ``sim://``; None otherwise)."""
+    ``sim://``; None otherwise), ``exposure_s`` the exposure time [s] where the source reports
+    it."""
 
     gray: np.ndarray
     time_s: float
     seq: int
     source_time_s: float | None = None
+    exposure_s: float | None = None
 
 
 @dataclass

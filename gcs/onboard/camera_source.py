@@ -2,7 +2,7 @@
 
 URLs (DESIGN.md "Endpoints are URLs")::
 
-    v4l2:/dev/video0?width=640&height=480&fps=60[&exposure=..&auto_exposure=..&gain=..]
+    v4l2:/dev/video0?width=640&height=480&fps=60&format=GREY&buffers=4   (gcs.onboard.v4l2)
     path/to/video.avi | .mp4 | .mkv ...   (OpenCV VideoCapture; ?fps=30 overrides the file's rate)
     path/to/folder/                       (images in name order; ?fps=30, ?loop=1)
     sim://HOST:PORT[?vehicle=SYSID]       (the simulator's camera stream, gcs.sim_vehicle)
@@ -13,10 +13,8 @@ at the end of a file/folder.  Every source keeps :class:`SourceStats`: frames re
 (sequence gaps reported by the device/stream, or frames that could not be decoded) and the real
 frame rate measured over the last 2 s of capture times.
 
-V4L2: opened through OpenCV with ``cv2.CAP_V4L2``; the size and rate are requested with
-``CAP_PROP_FRAME_WIDTH/HEIGHT/FPS``; ``exposure``, ``auto_exposure`` and ``gain`` are set only when
-given and only where the device accepts them (a refusal is logged, not fatal).  Colour frames are
-converted to grey.  File and folder sources are paced by their nominal rate on the injected clock
+V4L2 devices: :mod:`gcs.onboard.v4l2` (pixel format, buffers, driver timestamps, retries).
+File and folder sources are paced by their nominal rate on the injected clock
 (``realtime=True``) or as fast as read (``realtime=False``, for tests and offline runs); their
 ``time_s`` is then ``index / fps``.
 
@@ -36,6 +34,7 @@ from gcs.clock import Clock, WallClock
 from gcs.errors import DataError, LinkError, UsageError
 from gcs.onboard.camera_frame import CameraSource, Frame, SourceStats
 from gcs.onboard.sim_camera import SimCameraSource
+from gcs.onboard.v4l2 import V4l2Source
 
 log = logging.getLogger(__name__)
 
@@ -65,66 +64,6 @@ def _num(opts: dict[str, str], key: str, url: str, default: float | None = None)
         return float(opts[key])
     except ValueError:
         raise UsageError(f"{url}: {key}={opts[key]!r} is not a number") from None
-
-
-class V4l2Source:
-    """A V4L2 device through OpenCV (module docstring)."""
-
-    def __init__(self, url: str, clock: Clock) -> None:
-        import cv2
-
-        self.url = url
-        self.clock = clock
-        self.stats = SourceStats()
-        base, opts = _query(url)
-        dev = base[len("v4l2:") :]
-        if not dev:
-            raise UsageError(f"{url}: expected v4l2:/dev/videoN")
-        target: int | str = int(dev) if dev.isdigit() else dev
-        if isinstance(target, str) and not Path(target).exists():
-            raise LinkError(f"{url}: no such device {dev}")
-        self.cap = cv2.VideoCapture(target, cv2.CAP_V4L2)
-        if not self.cap.isOpened():
-            raise LinkError(f"{url}: cannot open the V4L2 device (busy, or not a camera?)")
-        props = {
-            "width": cv2.CAP_PROP_FRAME_WIDTH,
-            "height": cv2.CAP_PROP_FRAME_HEIGHT,
-            "fps": cv2.CAP_PROP_FPS,
-            "auto_exposure": cv2.CAP_PROP_AUTO_EXPOSURE,
-            "exposure": cv2.CAP_PROP_EXPOSURE,
-            "gain": cv2.CAP_PROP_GAIN,
-        }
-        for key, prop in props.items():
-            val = _num(opts, key, url)
-            if val is not None and not self.cap.set(prop, val):
-                log.warning("%s: the device refused %s=%g", url, key, val)
-        self.width = int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH))
-        self.height = int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        self.nominal_fps = float(self.cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        self._seq = 0
-        self._failures = 0
-        self.ended = False  # a failed read is not the end of a device
-
-    def read(self) -> Frame | None:
-        ok, img = self.cap.read()
-        t = self.clock.now()
-        if not ok or img is None:
-            self._failures += 1
-            self.stats.dropped += 1
-            if self._failures >= 30:
-                raise LinkError(f"{self.url}: the device stopped delivering frames")
-            return None
-        self._failures = 0
-        # frames the driver skipped show as gaps in the capture time
-        gap = 0
-        if self.nominal_fps > 0 and self.stats._times:
-            gap = max(0, round((t - self.stats._times[-1]) * self.nominal_fps) - 1)
-        self._seq += 1 + gap
-        self.stats.add(t, gap)
-        return Frame(_to_gray(img), t, self._seq)
-
-    def close(self) -> None:
-        self.cap.release()
 
 
 class FileSource:
@@ -223,3 +162,22 @@ def open_camera(
     if scheme in ("http", "https", "rtsp", "udp", "tcp"):
         raise UsageError(f"{url}: network video is not supported (use v4l2:, a file or sim://)")
     return FileSource(url, clock, realtime=realtime)
+
+
+FIRST_FRAME_TIMEOUT_S = 10.0
+"""How long :func:`first_frame` waits for a camera's first frame [s, wall]."""
+
+
+def first_frame(camera: CameraSource, timeout_s: float = FIRST_FRAME_TIMEOUT_S) -> Frame:
+    """The camera's first frame: failed reads (None from a source that has not ended: a camera
+    still starting, one bad buffer) are retried for up to ``timeout_s``; a source that ends or
+    stays silent raises LinkError naming it."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        f = camera.read()
+        if f is not None:
+            return f
+        if getattr(camera, "ended", True) or time.monotonic() > deadline:
+            raise LinkError(f"{camera.url}: no frame from the camera within {timeout_s:g} s")

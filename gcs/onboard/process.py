@@ -52,7 +52,7 @@ from gcs.config import BoardProtocol, VehicleConfig
 from gcs.errors import GcsError, LinkError, UsageError
 from gcs.links.signing import VehicleKey, read_key
 from gcs.onboard.camera_frame import CameraSource, Frame
-from gcs.onboard.camera_source import open_camera
+from gcs.onboard.camera_source import first_frame, open_camera
 from gcs.onboard.failsafe import Mode
 from gcs.onboard.logs import ExperimentLog, TlogWriter
 from gcs.onboard.loop import OnboardLoop
@@ -330,16 +330,6 @@ def _camera_thread(cam: CameraSource, box: _Mailbox, stop: threading.Event) -> N
             box.cond.notify()
 
 
-def _first_frame(camera: CameraSource, timeout_s: float) -> Frame | None:
-    """The camera's first frame, reading until ``timeout_s`` [s, wall] (a read may return None
-    before: a source that times out); None at the camera's end or the timeout."""
-    end = time.monotonic() + timeout_s
-    while True:
-        f = camera.read()
-        if f is not None or getattr(camera, "ended", True) or time.monotonic() > end:
-            return f
-
-
 def _disarm(board: Any) -> bool | None:
     """Disarm a landed vehicle's board (None: the board has no disarm command); a refusal or
     no answer is logged and returned as False."""
@@ -393,10 +383,7 @@ def run_onboard(
         if camera is None:
             camera = open_camera(cfg.camera.source, clock, vehicle=cfg.sysid)
             opened.append(camera)
-        if _first_frame(camera, FIRST_FRAME_S) is None:
-            raise LinkError(
-                f"{cfg.camera.source}: no frame from the camera within {FIRST_FRAME_S:g} s"
-            )
+        first_frame(camera, FIRST_FRAME_S)
         if board is None:
             board = open_board(cfg, clock, keys.key, record=tlog.write_packet)
             opened.append(board)

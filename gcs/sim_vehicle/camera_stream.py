@@ -8,6 +8,14 @@ size, ID, position and facing on the body) and the scenario's static patterns, r
 ``occlusion`` fault covers the lower part of the image; a ``dropout=camera`` fault stops the
 frames during its window.
 
+Imaging.  Each camera images through its config's ``camera.sim`` model
+(:mod:`gcs.sim_vehicle.render.camera_model`): by default the realistic one — lens blur and
+defocus, vignetting, motion blur from every object's image motion during the exposure (the
+snapshot's velocities and attitude rates: the camera's translation and rotation, the other
+vehicles' motion), shot + read noise at the exposure's gain, and auto exposure metered on each
+delivered frame (in the simulator thread) for the exposures that follow; ``sharp`` is the
+flattering camera (no blur, no motion, flat, fixed exposure, additive noise).
+
 Scheduling.  A camera exposes on the grid ``k / fps`` of simulated time (config ``camera.fps``),
 at the first physics step at or after each grid time, and only while at least one client
 watches it and can take a frame (a client still sending the previous frame is skipped: slow
@@ -45,8 +53,10 @@ thread keeps its own share (what ``WORKER_NICE`` inside the session was for).  W
 rendered inline in the simulator thread, every due exposure, at the cost of the physics rate.
 
 Determinism.  A frame's pixels are a pure function of (world seed, sysid, exposure index k,
-state at the exposure step): its noise comes from ``default_rng([seed, 0xCA3, sysid, k])``, so
-the same exposure renders to the same bytes in any worker or inline.  The world's trajectory
+state at the exposure step, exposure): its noise comes from ``default_rng([seed, 0xCA3, sysid,
+k])``, so the same exposure renders to the same bytes in any worker or inline.  The exposure
+itself (auto exposure) follows the frames delivered before it, so it repeats exactly only where
+the delivered frames do (inline rendering).  The world's trajectory
 never depends on rendering.  What asynchronous rendering does *not* fix is which exposures are
 delivered and when: under load some are skipped, and a frame reaches its client some wall
 milliseconds (at ``--speed`` k: k times that in simulated time) after its exposure.  For
@@ -174,6 +184,16 @@ def _default_camera():
     return CameraModel.ideal(640, 480, math.radians(70.0))
 
 
+def camera_model_params(cfg) -> object:
+    """The :class:`~gcs.sim_vehicle.render.camera_model.CameraModelParams` of a camera config's
+    ``sim`` section (gcs.config.CameraSimConfig)."""
+    from gcs.sim_vehicle.render.camera_model import CameraModelParams
+
+    if cfg.model == "sharp":
+        return CameraModelParams.sharp(NOISE_STD)
+    return CameraModelParams(**{k: v for k, v in cfg.model_dump().items() if k != "model"})
+
+
 def _visible(
     t: np.ndarray, radius: np.ndarray | float, nrm: np.ndarray, fpx: float, tn: np.ndarray
 ) -> np.ndarray:
@@ -199,21 +219,40 @@ class CameraRig:
     statics: list[tuple[object, object]]  # (PatternGeometry, StaticPatternPose)
     boxes: list[tuple[np.ndarray, np.ndarray]]  # (centre NED, half extents) [m]
     supersample: int = DEFAULT_SUPERSAMPLE
+    models: list = field(default_factory=list)  # CameraModelParams per camera (default sharp)
     pos0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     att0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     _frustum: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def from_world(
-        cls, world: World, vehicle_configs: list | None = None, supersample: int | None = None
+        cls,
+        world: World,
+        vehicle_configs: list | None = None,
+        supersample: int | None = None,
+        camera_model: str | None = None,
     ) -> CameraRig:
+        """The rig of ``world`` (cameras and patterns from ``vehicle_configs``, else defaults);
+        ``camera_model`` ("realistic" / "sharp") overrides every camera's ``camera.sim`` model
+        (vehicles without a config: sharp unless given)."""
+        from gcs.sim_vehicle.render.camera_model import CameraModelParams
         from gcs.vision.camera import CameraModel
         from gcs.vision.pattern import PatternGeometry
 
         cams: list[_CamSpec] = []
         pats: list[_PatSpec] = []
+        models: list[CameraModelParams] = []
         for i in range(world.n):
             vc = vehicle_configs[i] if vehicle_configs else None
+            if vc is not None:
+                sim = vc.camera.sim
+                if camera_model is not None:
+                    sim = sim.model_copy(update={"model": camera_model})
+                models.append(camera_model_params(sim))
+            elif camera_model is not None:
+                models.append(CameraModelParams.named(camera_model))
+            else:
+                models.append(CameraModelParams.sharp(NOISE_STD))
             if vc is not None:
                 cam = CameraModel.load(vc.camera.calibration)
                 m = vc.camera.mount
@@ -247,7 +286,7 @@ class CameraRig:
             boxes.append((np.array([c[0], c[1], -h / 2]), np.array([*(hi - lo) / 2, h / 2])))
         return cls(
             list(world.sysids), int(world.seed), cams, pats, statics, boxes,
-            supersample if supersample is not None else DEFAULT_SUPERSAMPLE,
+            supersample if supersample is not None else DEFAULT_SUPERSAMPLE, models,
             world.state.pos.copy(), world.state.att.copy(),
         )  # fmt: skip
 
@@ -260,10 +299,20 @@ class CameraRig:
     def n(self) -> int:
         return len(self.cams)
 
-    def options(self):
+    def model(self, i: int):
+        """Camera i's :class:`~gcs.sim_vehicle.render.camera_model.CameraModelParams`."""
+        from gcs.sim_vehicle.render.camera_model import CameraModelParams
+
+        return self.models[i] if i < len(self.models) else CameraModelParams.sharp(NOISE_STD)
+
+    def options(self, i: int = 0, exposure=None):
+        """Camera i's render options for a frame taken with ``exposure`` (None: its initial
+        exposure)."""
         from gcs.sim_vehicle.render import RenderOptions
 
-        return RenderOptions(noise_std=NOISE_STD, supersample=self.supersample)
+        m = self.model(i)
+        base = RenderOptions(supersample=self.supersample)
+        return m.options(base, exposure if exposure is not None else m.initial_exposure())
 
     def frustum(self, i: int) -> tuple[np.ndarray, float]:
         """Outward unit normals (4, 3) of camera i's side planes (through the optical centre,
@@ -373,12 +422,30 @@ class CameraRig:
         return a
 
     def scene_packed(self, i: int, pos: np.ndarray, att: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`scene` as the arrays of :func:`gcs.sim_vehicle.render.render_packed` (see
+        :meth:`scene_moving`)."""
+        return self.scene_moving(i, pos, att)[0]
+
+    def scene_moving(
+        self,
+        i: int,
+        pos: np.ndarray,
+        att: np.ndarray,
+        vel: np.ndarray | None = None,
+        rate: np.ndarray | None = None,
+        exposure_s: float = 0.0,
+    ) -> tuple[tuple[np.ndarray, ...], np.ndarray | None]:
         """:meth:`scene` as the arrays of :func:`gcs.sim_vehicle.render.render_packed`
         (pattern centres, rotations, geometry rows, code words; occluder rows and box corners),
         built without per-object Python objects.  Every value is the float operation of
         :meth:`scene` + the renderer's object-to-array step (the same per-object matrix
         products, batched; tests/unit/test_camera_stream.py checks it bit for bit), so the
-        pixels are the same."""
+        pixels are the same.
+
+        With velocities ``vel`` (N, 3) NED [m/s] and Euler angle rates ``rate`` (N, 3) [rad/s]
+        also each object's image motion (P + Q, 2) [px] during ``exposure_s`` (the camera's
+        translation and rotation, the carried patterns' and bodies' motion; statics and
+        obstacles stand still), else None."""
         from gcs.sim_vehicle.render import Sphere, box_rows, sphere_rows
         from gcs.sim_vehicle.render.objects import visible_kernel
 
@@ -416,23 +483,58 @@ class CameraRig:
         def cat(parts: list[np.ndarray]) -> np.ndarray:
             return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
-        return (
+        arrays = (
             cat(pat_t), cat(pat_R), cat(pat_gp), cat(pat_codes), cat(occ_rows), cat(occ_pts)
         )  # fmt: skip
+        if vel is None or rate is None or exposure_s <= 0.0:
+            return arrays, None
+        from gcs.sim_vehicle.render.camera_model import body_rates, image_motion_px
+
+        c = self.cams[i]
+        w = body_rates(np.asarray(att, float), np.asarray(rate, float))  # (N, 3) body
+        vel = np.asarray(vel, float)
+        t_pat = self._pattern_arrays()[0]
+        v_cam = vel[i] + Rwb[i] @ np.cross(w[i], c.t_body_cam)
+        w_cam = c.R_body_cam.T @ w[i]  # the camera's rotation in its own frame
+        v_pat = vel + np.einsum("nij,nj->ni", Rwb, np.cross(w, t_pat))
+        v_world = [v_pat[jp]]
+        if spos.shape[0]:
+            v_world.append(np.zeros((js.shape[0], 3)))
+        v_world.append(vel[vis_b])
+        if bc.shape[0]:
+            v_world.append(np.zeros((int(kb.sum()), 3)))
+        t_all = np.concatenate([arrays[0], arrays[4][:, 1:4]])
+        v_c = (cat(v_world) - v_cam) @ Rcw.T - np.cross(w_cam, t_all)
+        cam = c.camera
+        return arrays, image_motion_px(t_all, v_c, cam.fx, cam.fy, exposure_s)  # type: ignore[attr-defined]
 
     def frame_rng(self, i: int, k: int) -> np.random.Generator:
         """The noise generator of vehicle i's exposure k (module docstring, determinism)."""
         return np.random.default_rng([self.seed, 0xCA3, self.sysids[i], k])
 
     def render(
-        self, i: int, pos: np.ndarray, att: np.ndarray, k: int, occlusion: float = 0.0
+        self,
+        i: int,
+        pos: np.ndarray,
+        att: np.ndarray,
+        k: int,
+        occlusion: float = 0.0,
+        vel: np.ndarray | None = None,
+        rate: np.ndarray | None = None,
+        exposure=None,
     ) -> np.ndarray:
-        """Vehicle i's exposure k of the state (pos, att): an HxW uint8 grey image."""
+        """Vehicle i's exposure k of the state (pos, att; velocities ``vel`` and Euler rates
+        ``rate`` for motion blur) with ``exposure`` (an ``Exposure``; None: the camera's
+        initial one): an HxW uint8 grey image."""
         from gcs.sim_vehicle.render import render_packed
 
-        arrays = self.scene_packed(i, pos, att)
+        m = self.model(i)
+        exposure = exposure if exposure is not None else m.initial_exposure()
+        t_exp = exposure.exposure_s if m.motion_blur else 0.0
+        arrays, motion = self.scene_moving(i, pos, att, vel, rate, t_exp)
         cam = self.cams[i].camera
-        img = render_packed(cam, *arrays, self.options(), self.frame_rng(i, k))
+        opts = self.options(i, exposure)
+        img = render_packed(cam, *arrays, opts, self.frame_rng(i, k), motion)
         if occlusion > 0:
             img[round(img.shape[0] * (1 - occlusion)) :, :] = 40
         return img
@@ -445,7 +547,8 @@ class CameraRig:
 
 
 def _worker_main(conn, rig: CameraRig, frames, slot_bytes: int, own_session: bool = False) -> None:
-    """Render worker: ``(job_id, slot, i, pos, att, k, occlusion)`` in, frame in the slot out.
+    """Render worker: ``(job_id, slot, i, pos, att, k, occlusion, vel, rate, exposure)`` in,
+    frame in the slot out.
     ``own_session``: the worker is a process of its own (RenderPool) and moves to a session of
     its own (module docstring, scheduling); else, or if refused, it runs ``WORKER_NICE`` nicer."""
     try:
@@ -464,10 +567,10 @@ def _worker_main(conn, rig: CameraRig, frames, slot_bytes: int, own_session: boo
             job = conn.recv()
             if job is None:
                 break
-            jid, slot, i, pos, att, k, occl = job
+            jid, slot, i, pos, att, k, occl, vel, rate, exposure = job
             c0 = time.process_time()
             try:
-                img = rig.render(i, pos, att, k, occl)
+                img = rig.render(i, pos, att, k, occl, vel, rate, exposure)
                 buf[slot * slot_bytes : slot * slot_bytes + img.size] = img.ravel()
                 conn.send((jid, None, time.process_time() - c0))
             except Exception as e:  # report, keep serving
@@ -540,7 +643,10 @@ class RenderPool:
     def free_slots(self) -> int:
         return sum(len(f) for w, f in enumerate(self._free) if self.conns[w] is not None)
 
-    def submit(self, i: int, t: float, pos: np.ndarray, att: np.ndarray, k: int, occl: float):
+    def submit(
+        self, i: int, t: float, pos: np.ndarray, att: np.ndarray, k: int, occl: float,
+        vel: np.ndarray | None = None, rate: np.ndarray | None = None, exposure=None,
+    ):  # fmt: skip
         best = -1
         for w, f in enumerate(self._free):  # the least busy live worker
             if f and self.conns[w] is not None and (best < 0 or len(f) > len(self._free[best])):
@@ -552,7 +658,7 @@ class RenderPool:
         self._next_id += 1
         self._jobs[jid] = (best, slot, i, t, k)
         try:
-            self.conns[best].send((jid, slot, i, pos, att, k, occl))
+            self.conns[best].send((jid, slot, i, pos, att, k, occl, vel, rate, exposure))
         except OSError:
             self._worker_died(best)
             return False
@@ -638,6 +744,9 @@ class _Exposure:
     pos: np.ndarray
     att: np.ndarray
     occlusion: float
+    vel: np.ndarray | None = None
+    rate: np.ndarray | None = None
+    exposure: object = None  # render.camera_model.Exposure
 
 
 class CameraStreams:
@@ -653,10 +762,11 @@ class CameraStreams:
         *,
         render_workers: int | None = None,
         supersample: int | None = None,
+        camera_model: str | None = None,
     ):
         self.world = world
         self.faults = faults
-        self.rig = CameraRig.from_world(world, vehicle_configs, supersample)
+        self.rig = CameraRig.from_world(world, vehicle_configs, supersample, camera_model)
         self.host = host
         self.listeners: list[socket.socket] = []
         self.clients: list[_Client] = []
@@ -673,6 +783,9 @@ class CameraStreams:
         self.frames_skipped = 0
         self.skip_times: list[float] = []  # exposure times [s] of the first skipped frames
         self.render_cpu_s = 0.0
+        from gcs.sim_vehicle.render.camera_model import AutoExposure
+
+        self.ae = [AutoExposure(self.rig.model(i)) for i in range(n)]
         self.pool: RenderPool | None = None
         workers = default_render_workers() if render_workers is None else render_workers
         if workers > 0:
@@ -804,15 +917,19 @@ class CameraStreams:
                     continue
                 occl = self.faults.occlusion(sysid, t)
             if snap is None:
-                snap = (world.state.pos.copy(), world.state.att.copy())
+                st = world.state
+                snap = (st.pos.copy(), st.att.copy(), st.vel.copy(), st.rate.copy())
+            exposure = self.ae[i].exposure
             if self.pool is None:
                 c0 = time.process_time()
-                img = self.rig.render(i, snap[0], snap[1], k, occl)
+                img = self.rig.render(i, snap[0], snap[1], k, occl, snap[2], snap[3], exposure)
                 self.render_cpu_s += time.process_time() - c0
                 self.frames_rendered += 1
                 self._deliver(i, t, img)
                 continue
-            self._pending[i].append(_Exposure(t, k, snap[0], snap[1], occl))
+            self._pending[i].append(
+                _Exposure(t, k, snap[0], snap[1], occl, snap[2], snap[3], exposure)
+            )
         if self.pool is not None:
             self._dispatch()
 
@@ -830,7 +947,7 @@ class CameraStreams:
                 break
             _, i = min(waiting)  # the camera served least recently first
             e = self._pending[i][0]
-            if not pool.submit(i, e.t, e.pos, e.att, e.k, e.occlusion):
+            if not pool.submit(i, e.t, e.pos, e.att, e.k, e.occlusion, e.vel, e.rate, e.exposure):
                 break
             self._pending[i].pop(0)
             self._inflight[i] += 1
@@ -856,6 +973,10 @@ class CameraStreams:
         self.render_cpu_s += self.pool.render_cpu_s - cpu0
 
     def _deliver(self, i: int, t: float, img: np.ndarray) -> None:
+        from gcs.sim_vehicle.render.camera_model import frame_mean_grey
+
+        if self.ae[i].params.auto_exposure:
+            self.ae[i].meter(frame_mean_grey(img), t)
         h, w = img.shape[:2]
         sysid = self.world.sysids[i]
         for c in self.clients:

@@ -52,7 +52,8 @@ class SimConfig:
     faults: fault strings (:mod:`gcs.sim_vehicle.faults`); truth_log: CSV of ground truth;
     render_workers: camera render processes (None = one per core, at most 4; 0 = render in the
     simulator thread, see :mod:`gcs.sim_vehicle.camera_stream`); camera_supersample: S x S rays
-    per boundary pixel of the camera frames (None = the stream's default).
+    per boundary pixel of the camera frames (None = the stream's default); camera_model:
+    "realistic" / "sharp" for every camera (None = each vehicle config's ``camera.sim``).
     """
 
     speed: float = 1.0
@@ -72,6 +73,7 @@ class SimConfig:
     mk_tcp_base_port: int | None = None
     render_workers: int | None = None
     camera_supersample: int | None = None
+    camera_model: str | None = None
 
 
 class BoardServer(Protocol):
@@ -337,6 +339,7 @@ class SimServer:
                 self.cameras = CameraStreams(
                     world, config.host, config.camera_base_port, self.faults, vehicle_configs,
                     render_workers=config.render_workers, supersample=config.camera_supersample,
+                    camera_model=config.camera_model,
                 )  # fmt: skip
             if config.truth_log is not None:
                 self._open_truth(config.truth_log)

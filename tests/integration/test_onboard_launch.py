@@ -16,6 +16,10 @@ from gcs.experiments.launch import Launch, LaunchSpec, VehicleLaunch, live_group
 
 # no cache warm-up process (saves seconds); generous readiness in case numba recompiles
 FAST = {"warm_cache": False, "ready_timeout_s": 180.0}
+SHARP = "sharp"
+"""These tests check the launcher and the process pipeline against Table 2's bounds, not the
+camera model (docs/BENCHMARKS.md, "Camera model"): the sharp camera's frames cost a third less
+to render, so a loaded machine skips fewer of them in these short flights."""
 
 
 def _gone(pid: int) -> bool:
@@ -60,6 +64,7 @@ def test_hover_1mav_processes_mavlink(tmp_path):
         duration_s=13.0,
         window_s=6.0,
         run_dir=tmp_path / "run",
+        camera_model=SHARP,
         **FAST,
     )
     _check_run(man, rows, "mavlink")
@@ -74,6 +79,7 @@ def test_hover_1mav_processes_mikrokopter(tmp_path):
         duration_s=13.0,
         window_s=6.0,
         run_dir=tmp_path / "run",
+        camera_model=SHARP,
         **FAST,
     )
     _check_run(man, rows, "mikrokopter")

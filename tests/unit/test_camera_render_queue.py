@@ -46,7 +46,7 @@ class _Pool:
     def free_slots(self) -> int:
         return self.slots - len(self.jobs)
 
-    def submit(self, i, t, pos, att, k, occl) -> bool:
+    def submit(self, i, t, pos, att, k, occl, vel=None, rate=None, exposure=None) -> bool:
         if not self.free_slots():
             return False
         self.jobs.append((0, 0, i, t, k))

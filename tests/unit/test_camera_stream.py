@@ -112,9 +112,15 @@ def test_frames_are_a_function_of_seed_vehicle_exposure_and_state():
 def test_worker_loop_renders_the_same_bytes_as_inline_from_a_pickled_rig():
     import multiprocessing as mp
 
+    from gcs.sim_vehicle.render.camera_model import CameraModelParams, Exposure
+
     rig = _rig(3)
+    rig.models = [CameraModelParams.sharp(), CameraModelParams(), CameraModelParams()]
     pos = np.array([[0, 0, -1.0], [2.0, 0.3, -1.1], [4.0, -0.5, -0.9]])
     att = np.array([[0.05, 0, 0], [0, 0, math.pi], [0, 0.1, 3.0]])
+    vel = np.array([[0.2, 0, 0], [0, 1.0, 0], [0, 0, 0.3]])
+    rate = np.array([[0.3, 0.2, 0.5], [0, 0, 0], [0, 0, 0]])
+    ex = Exposure(0.015, 2.0)
     frames = mp.RawArray("B", 2 * rig.frame_bytes())
     parent, child = mp.Pipe()
     th = threading.Thread(
@@ -124,8 +130,8 @@ def test_worker_loop_renders_the_same_bytes_as_inline_from_a_pickled_rig():
     th.start()
     try:
         assert parent.poll(60) and parent.recv() == ("ready", None)
-        parent.send((7, 1, 0, pos, att, 11, 0.0))
-        parent.send((8, 0, 1, pos, att, 3, 0.25))
+        parent.send((7, 1, 0, pos, att, 11, 0.0, None, None, None))
+        parent.send((8, 0, 1, pos, att, 3, 0.25, vel, rate, ex))
         assert parent.poll(30)
         jid, err, cpu_s = parent.recv()
         assert (jid, err) == (7, None) and cpu_s >= 0
@@ -136,8 +142,10 @@ def test_worker_loop_renders_the_same_bytes_as_inline_from_a_pickled_rig():
         np.testing.assert_array_equal(
             buf[fb : 2 * fb].reshape(480, 640), rig.render(0, pos, att, 11)
         )
-        np.testing.assert_array_equal(buf[:fb].reshape(480, 640), rig.render(1, pos, att, 3, 0.25))
-        parent.send((9, 0, 7, pos, att, 0, 0.0))  # vehicle index out of range: an error, reported
+        np.testing.assert_array_equal(
+            buf[:fb].reshape(480, 640), rig.render(1, pos, att, 3, 0.25, vel, rate, ex)
+        )
+        parent.send((9, 0, 7, pos, att, 0, 0.0, None, None, None))  # index out of range: reported
         assert parent.poll(30)
         jid, err, _ = parent.recv()
         assert jid == 9 and err and "IndexError" in err

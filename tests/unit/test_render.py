@@ -314,7 +314,7 @@ def test_flat_background_fast_finish_gives_the_full_pass_pixels(opts):
             for c in clutter:
                 e = c.radius_px * 1.42 + 2
                 regions.append([int(c.v - e), int(c.v + e) + 2, int(c.u - e), int(c.u + e) + 2])
-        objs, codes, rects, full = scene_arrays(CAM, umap, poses, occ, opts)
+        objs, codes, rects, full, _kept = scene_arrays(CAM, umap, poses, occ, opts)
         render_objects(canvas, umap.xy, umap.jac, rects, objs, codes, full, opts.supersample)
         regions.extend([list(map(int, r)) for r in rects])
         if opts.blur_sigma > 0:
@@ -429,7 +429,7 @@ def test_batched_scene_arrays_are_bit_identical_to_the_per_object_builder():
                 occ.append(Box(c, tuple(rng.uniform(0.05, 1.0, 3)), Rb, float(rng.uniform(0, 99))))
         got = scene_arrays(CAM, umap, pats, occ, opts)
         ref = _scene_arrays_reference(CAM, umap, pats, occ, opts)
-        for a, b in zip(got, ref, strict=True):
+        for a, b in zip(got[:4], ref, strict=True):
             assert a.dtype == b.dtype and a.shape == b.shape
             assert a.tobytes() == b.tobytes()
         kinds.update(int(k) for k in got[0][:, 0])

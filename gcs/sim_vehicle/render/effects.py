@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -168,8 +170,10 @@ def finish_frame(
     options: RenderOptions,
     rng: np.random.Generator | None,
     blur_regions: list[list[int]] | None,
+    smears: Sequence[Smear] = (),
 ) -> np.ndarray:
-    """Blur, illumination, noise and quantisation (module docstring).
+    """Blur, per-object smear (defocus, motion: :func:`smear`), exposure gain, illumination,
+    noise and quantisation (module docstring).
 
     ``blur_regions``: the rects (v0, v1, u0, u1) drawn on a flat background (None: the whole
     canvas may differ from it).  Flat background, illumination 1 and no shot noise (the
@@ -178,6 +182,12 @@ def finish_frame(
     the same values at a fraction of the cost (one 300 KB copy instead of a noise pass)."""
     if options.blur_sigma > 0:
         blur(canvas, options.blur_sigma, blur_regions)
+    if smears:
+        smear(canvas, smears)
+        if blur_regions is not None:
+            blur_regions = blur_regions + [s.grown() for s in smears]
+    if options.exposure_gain != 1.0:
+        canvas *= np.float32(options.exposure_gain)
     illum = _illumination(
         camera.width,
         camera.height,
@@ -201,7 +211,8 @@ def finish_frame(
         )
         flat = out.reshape(-1)
         if noisy:
-            fb = _flat_bank(float(np.float32(options.background)), sigma2, sign)
+            level = np.float32(options.background) * np.float32(options.exposure_gain)
+            fb = _flat_bank(float(level), sigma2, sign)
             n, nb = flat.shape[0], fb.shape[0]
             first = min(n, nb - offset)
             flat[:first] = fb[offset : offset + first]
@@ -212,6 +223,7 @@ def finish_frame(
                 done += k
         else:
             bg = np.full((1, 1), options.background, dtype=np.float32)
+            bg *= np.float32(options.exposure_gain)
             one = np.empty((1, 1), dtype=np.uint8)
             _finish(bg, bg, False, bank, 0, 1.0, 0.0, 0.0, one)
             flat[:] = one[0, 0]
@@ -229,3 +241,79 @@ def finish_frame(
         out,
     )
     return out
+
+
+@dataclass(frozen=True)
+class Smear:
+    """One object's extra blur: a Gaussian of ``sigma_px`` (defocus) along the segment
+    ``(du_px, dv_px)`` (its image motion during the exposure), applied inside ``rect`` (v0, v1,
+    u0, u1: the object's pixels) grown by the kernel's reach."""
+
+    rect: tuple[int, int, int, int]
+    sigma_px: float
+    du_px: float
+    dv_px: float
+    depth_m: float = 0.0
+
+    @property
+    def reach(self) -> int:
+        return (
+            math.ceil(
+                3.0 * max(self.sigma_px, SMEAR_MIN_SIGMA_PX)
+                + 0.5 * math.hypot(self.du_px, self.dv_px)
+            )
+            + 1
+        )
+
+    def grown(self) -> list[int]:
+        r = self.reach
+        v0, v1, u0, u1 = self.rect
+        return [v0 - r, v1 + r, u0 - r, u1 + r]
+
+
+SMEAR_MIN_SIGMA_PX = 0.25
+"""Smallest Gaussian of a smear kernel [px]: a pure motion segment is drawn anti-aliased."""
+SMEAR_QUANTUM_PX = 0.05
+"""Smear kernels are cached with their parameters rounded to this [px]."""
+
+
+@functools.lru_cache(maxsize=512)
+def _smear_kernel(sigma_q: int, du_q: int, dv_q: int) -> np.ndarray:
+    sigma = max(sigma_q * SMEAR_QUANTUM_PX, SMEAR_MIN_SIGMA_PX)
+    du, dv = du_q * SMEAR_QUANTUM_PX, dv_q * SMEAR_QUANTUM_PX
+    length = math.hypot(du, dv)
+    reach = math.ceil(3.0 * sigma + 0.5 * length) + 1
+    x = np.arange(-reach, reach + 1, dtype=np.float64)
+    n = max(1, math.ceil(4.0 * length))  # midpoints of n equal parts, <= 1/4 px apart
+    s = (np.arange(n) + 0.5) / n - 0.5
+    gx = np.exp(-0.5 * ((x[None, :] - s[:, None] * du) / sigma) ** 2)  # (n, K)
+    gy = np.exp(-0.5 * ((x[None, :] - s[:, None] * dv) / sigma) ** 2)
+    k = np.einsum("nv,nu->vu", gy, gx)
+    return (k / k.sum()).astype(np.float32)
+
+
+def smear_kernel(sigma_px: float, du_px: float, dv_px: float) -> np.ndarray:
+    """Normalised (2R+1, 2R+1) kernel: a Gaussian of ``sigma_px`` swept uniformly along the
+    segment from ``-(du, dv)/2`` to ``+(du, dv)/2`` [px] (rows = v, columns = u)."""
+    q = SMEAR_QUANTUM_PX
+    return _smear_kernel(round(sigma_px / q), round(du_px / q), round(dv_px / q))
+
+
+def smear(canvas: np.ndarray, smears: Sequence[Smear]) -> None:
+    """Convolve each object's pixels with its :func:`smear_kernel`, farthest object first, in
+    place.  Each object's rect grown by the kernel's reach is replaced by the convolution of the
+    canvas there (so a moving object's streak spills over its background); where objects
+    overlap, a nearer object's kernel also acts on what it covers of a farther one."""
+    h, w = canvas.shape
+    for s in sorted(smears, key=lambda s: -s.depth_m):
+        if s.sigma_px < SMEAR_QUANTUM_PX / 2 and math.hypot(s.du_px, s.dv_px) < SMEAR_QUANTUM_PX:
+            continue
+        k = smear_kernel(s.sigma_px, s.du_px, s.dv_px)
+        r = k.shape[0] // 2
+        v0, v1, u0, u1 = s.grown()
+        v0, u0, v1, u1 = max(v0, 0), max(u0, 0), min(v1, h), min(u1, w)
+        if v0 >= v1 or u0 >= u1:
+            continue
+        s0, s1, t0, t1 = max(v0 - r, 0), min(v1 + r, h), max(u0 - r, 0), min(u1 + r, w)
+        out = cv2.filter2D(canvas[s0:s1, t0:t1], -1, k, borderType=cv2.BORDER_REFLECT)
+        canvas[v0:v1, u0:u1] = out[v0 - s0 : v1 - s0, u0 - t0 : u1 - t0]

@@ -69,7 +69,7 @@ def geometry_params_of(g: PatternGeometry) -> tuple[float, ...]:
 @njit(cache=True, error_model="numpy")
 def _scene_kernel(pt, pR, pgp, pcode, minv, mok, outline, occ, occ_pts, K, dist, w, h, r_limit,
                   bx0, bx1, by0, by1, white, black, back, fmax, full_px):  # fmt: skip
-    """Object rows, code words, pixel rects and full-supersample flags of a whole scene in one
+    """Object rows, code words, pixel rects, full-supersample flags and input indices of a whole scene in one
     compiled call (what :func:`scene_arrays` documents); objects outside the image dropped.
 
     Patterns: centres ``pt`` (P, 3), rotations ``pR`` (P, 3, 3), :func:`geometry_params`
@@ -84,6 +84,7 @@ def _scene_kernel(pt, pR, pgp, pcode, minv, mok, outline, occ, occ_pts, K, dist,
     codes = np.zeros(m, np.int64)
     rects = np.zeros((m, 4), np.int64)
     full = np.zeros(m, np.bool_)
+    kept = np.zeros(m, np.int64)
     n = 0
     for p in range(npat):
         st, v0, v1, u0, u1 = bbox_kernel(
@@ -112,6 +113,7 @@ def _scene_kernel(pt, pR, pgp, pcode, minv, mok, outline, occ, occ_pts, K, dist,
         objs[n, 31] = 1.0 if size_px >= ANALYTIC_CODE_EDGES_PX else 0.0
         codes[n] = pcode[p]
         rects[n, 0], rects[n, 1], rects[n, 2], rects[n, 3] = v0, v1, u0, u1
+        kept[n] = p
         n += 1
     pts = np.empty((8, 3))
     for q in range(nocc):
@@ -127,8 +129,9 @@ def _scene_kernel(pt, pR, pgp, pcode, minv, mok, outline, occ, occ_pts, K, dist,
             continue
         objs[n, :] = occ[q]
         rects[n, 0], rects[n, 1], rects[n, 2], rects[n, 3] = v0, v1, u0, u1
+        kept[n] = npat + q
         n += 1
-    return objs[:n], codes[:n], rects[:n], full[:n]
+    return objs[:n], codes[:n], rects[:n], full[:n], kept[:n]
 
 
 def scene_arrays_packed(
@@ -141,7 +144,7 @@ def scene_arrays_packed(
     occ_rows: np.ndarray,
     occ_pts: np.ndarray,
     options: RenderOptions,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`scene_arrays` of a scene given as arrays (see :func:`_scene_kernel`): the
     patterns' outlines and ring inverses by batched numpy (the same per-matrix kernels as one
     call each), the rest in one compiled call."""
@@ -256,9 +259,10 @@ def scene_arrays(
     patterns: Sequence[PatternPose],
     occluders: Sequence[Sphere | Box],
     options: RenderOptions,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The renderer's object rows (NPAR columns), code words, pixel rects and full-supersample
-    flags of the patterns (first, in order) and then the occluders (in order) in the image.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The renderer's object rows (NPAR columns), code words, pixel rects, full-supersample
+    flags and input indices (patterns 0..P-1, then occluders P..P+Q-1) of the patterns (first,
+    in order) and then the occluders (in order) in the image.
 
     Built for the whole scene at once (:func:`scene_arrays_packed`): each value is the float
     operation of the former per-object loop (tests/unit/test_render.py keeps that loop as the

@@ -134,6 +134,12 @@ class RenderOptions:
     supersample: S for the S x S rays per boundary pixel (anti-aliasing).
     full_supersample_px: patterns whose projected outer diameter is below this [px] are
         supersampled in every pixel.
+    exposure_gain: the exposure (time x analog gain) relative to the one at which the scene
+        shows the grey levels above; scales every level before noise and clipping (saturation).
+    focus_distance_m, aperture_diameter_m: thin-lens defocus; an object at depth z [m] is
+        blurred by a disc of diameter ``aperture_diameter_m * f_px * |1/z - 1/focus|`` [px]
+        (a Gaussian of a quarter of it, the disc's per-axis spread), on top of ``blur_sigma``.
+        Aperture 0 = everything in focus.
     """
 
     background: float = 128.0
@@ -150,6 +156,9 @@ class RenderOptions:
     clutter: int | tuple[Clutter, ...] = 0
     supersample: int = 6
     full_supersample_px: float = 12.0
+    exposure_gain: float = 1.0
+    focus_distance_m: float = math.inf
+    aperture_diameter_m: float = 0.0
 
 
 def facing_rotation(
