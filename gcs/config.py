@@ -571,6 +571,8 @@ class PlannerConfig(_Model):
 
     @model_validator(mode="after")
     def _typed_params(self) -> PlannerConfig:
+        if self.name == "none":  # nothing to type; and the class default is built at import,
+            return self  # when gcs.planners.params may be the module importing this one
         from gcs.planners.params import validate_params
 
         validate_params(self.name, self.params)

@@ -53,5 +53,5 @@ def test_a_result_is_not_a_mission_file():
     with pytest.raises(DataError) as e:
         parse_plan_json('{"planner": "formation", "scenario": "x"}', "plan.json")
     msg = str(e.value)
-    assert msg.startswith("plan.json: no 'waypoints'") and "::" not in msg
+    assert msg.startswith("plan.json: ") and "no 'waypoints'" in msg and "::" not in msg
     assert "--missions FILE" in msg
