@@ -15,7 +15,8 @@ from gcs.sim_vehicle.camera_stream import SimCameraClient
 from gcs.sim_vehicle.faults import parse_fault
 from gcs.sim_vehicle.server import SimConfig, SimServer, build_world
 
-pytestmark = pytest.mark.timeout(60)
+# render workers may compile (numba, cold cache) for up to WORKER_START_TIMEOUT_S (120 s) at load
+pytestmark = pytest.mark.timeout(240)
 
 
 @pytest.fixture(scope="module")
