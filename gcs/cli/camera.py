@@ -111,7 +111,7 @@ def test_camera(
 ) -> None:
     """Open a camera, read FRAMES frames and report its format, frame rate and latency; run
     the ring detector on them and write the last frame with its detections to a PNG."""
-    from gcs.cli.detect import _annotate
+    from gcs.cli.detect import write_detection_overlay
     from gcs.onboard.camera_test import camera_test
 
     if frames < 1:
@@ -119,7 +119,7 @@ def test_camera(
     if not outer_diameter > 0:
         raise UsageError(f"--outer-diameter: must be > 0 m, got {outer_diameter}")
     res = camera_test(url, frames, calibration, outer_diameter)
-    _annotate(res.last_gray, res.detections, res.camera, res.geometry, overlay)
+    write_detection_overlay(res.last_gray, res.detections, res.camera, res.geometry, overlay)
     rep = {**res.report, "overlay": str(overlay)}
     if json_out:
         print_json(rep)

@@ -53,7 +53,9 @@ def _live_frames(url: str, frames: int):
         cam.close()
 
 
-def _annotate(img, dets, camera, geometry, out: Path) -> None:
+def write_detection_overlay(img, dets, camera, geometry, out: Path) -> None:
+    """``img`` (grey) with each detection's outer ring (red, through the camera model) and its ID
+    and position (green) as a PNG at ``out`` (``gcs detect --annotate``, ``gcs camera test``)."""
     import cv2
     import numpy as np
 
@@ -192,7 +194,7 @@ def detect(
             )
         if annotate is not None:
             name = f"{Path(item.source).stem}_{item.index:05d}.png"
-            _annotate(g, dets, cam, geo, annotate / name)
+            write_detection_overlay(g, dets, cam, geo, annotate / name)
     _fast_exit(EXIT_USAGE if bad else 0)
     if bad:
         raise typer.Exit(EXIT_USAGE)
