@@ -114,6 +114,8 @@ def test_camera(
     from gcs.cli.detect import write_detection_overlay
     from gcs.onboard.camera_test import camera_test
 
+    if not url.strip():
+        raise UsageError("URL: empty (a v4l2: URL, a video file, an image folder or sim://)")
     if frames < 1:
         raise UsageError(f"--frames: must be >= 1, got {frames}")
     if not outer_diameter > 0:

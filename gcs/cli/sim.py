@@ -89,6 +89,13 @@ def sim(
     camera_supersample: int | None = typer.Option(
         None, "--camera-supersample", help="S x S rays per boundary pixel of camera frames (3)."
     ),
+    camera_model: str | None = typer.Option(
+        None,
+        "--camera-model",
+        help="Simulated cameras: realistic (blur, motion blur, auto exposure, shot + read "
+        "noise) | sharp (flatters the detector). Default: each vehicle config's camera.sim "
+        "model; sharp for vehicles without a config.",
+    ),
     truth_log: Path | None = typer.Option(
         None, "--truth-log", help="Write ground truth (the VICON stream) as CSV here."
     ),
@@ -122,6 +129,8 @@ def sim(
 
         if vehicles:
             raise UsageError("give either a scenario file or --vehicles, not both")
+    if camera_model not in (None, "realistic", "sharp"):
+        raise UsageError(f"--camera-model {camera_model}: expected realistic or sharp")
         scen = load_scenario(scenario)
         faults = list(getattr(scen.world, "faults", []) or []) + faults
         for v in scen.resolved_vehicles:
@@ -158,6 +167,7 @@ def sim(
         mk_tcp_base_port=mk_port,
         render_workers=render_workers,
         camera_supersample=camera_supersample,
+        camera_model=camera_model,
         setpoint_timeout_s=(
             {v.sysid: v.failsafe.setpoint_timeout_s for v in vcfgs} if vcfgs else {}
         ),

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from gcs.clock import WallClock
-from gcs.errors import LinkError
+from gcs.errors import DataError, LinkError
 from gcs.onboard.camera_source import first_frame, open_camera
 
 
@@ -67,6 +67,11 @@ def camera_test(
             if live:
                 lat.append(now - f.time_s)
             exposure = f.exposure_s if f.exposure_s is not None else exposure
+            if f.gray.shape != (h, w):
+                raise DataError(
+                    f"{url}: frame {n} is {f.gray.shape[1]}x{f.gray.shape[0]}, the first was "
+                    f"{w}x{h}"
+                )
             dets = det.detect(f.gray)
             det_ms.append(det.last_elapsed_ms)
             hits += bool(dets)
