@@ -74,6 +74,38 @@ def _each(gs: Any, targets: list[int], fn) -> dict[int, str | None]:
         return dict(zip(targets, ex.map(one, targets), strict=True))
 
 
+def _check_fences(gs: Any, file: Path, plan: dict[int, list[Any]]) -> None:
+    """UsageError naming the file, the vehicle and the item when a local-frame item lies
+    outside the geofence the vehicle's onboard process holds (FS_FENCE_R, component 191); a
+    vehicle without an onboard process that answers is checked against the workspace only."""
+    from gcs.errors import LinkError
+    from gcs.links.missions import outside_fence
+    from gcs.paramdefs import ONBOARD
+
+    def fence(s: int) -> float | None:
+        try:
+            return float(
+                gs.param_get(s, "FS_FENCE_R", component=ONBOARD, timeout_s=0.3, retries=1).value
+            )
+        except LinkError:
+            return None
+
+    targets = sorted(plan)
+    if not targets:
+        return
+    with ThreadPoolExecutor(max_workers=min(32, len(targets))) as ex:
+        fences = dict(zip(targets, ex.map(fence, targets), strict=True))
+    for s in targets:
+        r = fences[s]
+        out = None if r is None else outside_fence(plan[s], r)
+        if out is not None:
+            i, d = out
+            raise UsageError(
+                f"{file}: item {i} is {d:.1f} m from the origin, outside vehicle {s}'s "
+                f"geofence (FS_FENCE_R = {r:g} m); nothing was uploaded"
+            )
+
+
 @app.command("upload")
 def upload(
     file: Path = typer.Argument(..., help="WPL 110 (.waypoints/.txt) or planner JSON file."),
@@ -94,7 +126,8 @@ def upload(
     """Upload a mission to one vehicle, several, or each vehicle named in a planner file.
 
     Every item must lie inside the workspace (local frames: |north|, |east|, |down| <= 10 km)
-    or on the globe; nothing is clamped.  A file without items is refused unless
+    or on the globe, and inside the geofence of each vehicle whose onboard process answers
+    (FS_FENCE_R); nothing is clamped.  A file without items is refused unless
     ``--allow-empty``."""
     from gcs.links.missions import read_mission_file
 
@@ -120,6 +153,7 @@ def upload(
                 )
             targets, missing = gc.choose(gs, sysid, all_, wait, strict=False)
             plan = {s: missions[0].items for s in targets}
+        _check_fences(gs, file, plan)  # before anything is sent: exit 2, no vehicle changed
         results = _each(
             gs, targets, lambda s: gs.mission_upload(s, plan[s], timeout_s=timeout, retries=retries)
         )

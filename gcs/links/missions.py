@@ -184,6 +184,21 @@ def check_item(where: str, it: MissionItem) -> MissionItem:
     return it
 
 
+_FENCED_FRAMES = frozenset({FRAME_LOCAL_NED, FRAME_LOCAL_ENU, FRAME_LOCAL_FRD, FRAME_LOCAL_FLU})
+"""Frames whose x/y are horizontal positions from the local origin (not offsets, not body)."""
+
+
+def outside_fence(items: Iterable[MissionItem], radius_m: float) -> tuple[int, float] | None:
+    """(index, horizontal distance [m]) of the first local-frame item farther than
+    ``radius_m`` from the local origin (the onboard geofence, FS_FENCE_R), or None."""
+    for i, it in enumerate(items):
+        if it.frame in _FENCED_FRAMES:
+            d = math.hypot(it.x, it.y)
+            if d > radius_m:
+                return i, d
+    return None
+
+
 def check_mission(source: str, items: list[MissionItem], allow_empty: bool = False) -> None:
     """DataError ``source: …`` for a mission without items (unless ``allow_empty``: an empty
     upload clears the vehicle's mission) or with more than MISSION_COUNT can say."""

@@ -302,8 +302,10 @@ def fleet():
     port = free_udp_port()
     v = FakeVehicle(1, ("127.0.0.1", port), hb_period_s=0.2)
     v.mission = [MissionItem(x=1.0, y=2.0, z=-1.5)]
-    with FakeFleet([v]) as f:
-        yield port, f[1]
+    onboard = FakeVehicle(1, ("127.0.0.1", port), hb_period_s=0.2, compid=191,
+                          params={"FS_FENCE_R": (50.0, 9)})  # fmt: skip
+    with FakeFleet([v, onboard]):
+        yield port, v
 
 
 def _good_side_files(d: Path) -> None:
@@ -381,3 +383,23 @@ def test_config_check_names_every_bad_file_once(tmp_path):
     [line] = r.stderr.splitlines()
     assert re.match(rf"error: {re.escape(str(tmp_path / 'v.toml'))}: camera\.calibration: "
                     rf"{re.escape(str(tmp_path / 'cam.yaml'))}:2:1: invalid YAML", line), line  # fmt: skip
+
+
+def test_a_waypoint_outside_the_onboard_geofence_is_refused_before_upload(tmp_path, fleet):
+    port, v = fleet
+    before = list(v.mission)
+    far, near = tmp_path / "far.json", tmp_path / "near.json"
+    far.write_text('{"waypoints": [[10, 0, -1.5], [30, 40.1, -1.5]]}')  # 50.06 m > 50 m
+    r = run_cli_inprocess("mission", "upload", str(far), "--sysid", "1", "-c",
+                          f"udpin:127.0.0.1:{port}", "--timeout", "0.3")  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    [line] = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert line == (f"error: {far}: item 1 is 50.1 m from the origin, outside vehicle 1's "
+                    "geofence (FS_FENCE_R = 50 m); nothing was uploaded")  # fmt: skip
+    assert v.mission == before
+    near.write_text('{"waypoints": [[30, 39.9, -1.5]]}')
+    r = run_cli_inprocess("mission", "upload", str(near), "--sysid", "1", "-c",
+                          f"udpin:127.0.0.1:{port}", "--timeout", "0.3")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert len(v.mission) == 1 and v.mission[0].y == 399000  # MISSION_ITEM_INT: m * 1e4
+    v.mission = before  # the module's vehicle as it was
