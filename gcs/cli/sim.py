@@ -124,13 +124,13 @@ def sim(
     scen = None
     faults = list(fault)
     keys: dict[int, bytes] = {}
+    if camera_model not in (None, "realistic", "sharp"):
+        raise UsageError(f"--camera-model {camera_model}: expected realistic or sharp")
     if scenario is not None:
         from gcs.config import load_scenario
 
         if vehicles:
             raise UsageError("give either a scenario file or --vehicles, not both")
-    if camera_model not in (None, "realistic", "sharp"):
-        raise UsageError(f"--camera-model {camera_model}: expected realistic or sharp")
         scen = load_scenario(scenario)
         faults = list(getattr(scen.world, "faults", []) or []) + faults
         for v in scen.resolved_vehicles:

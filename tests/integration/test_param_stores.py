@@ -138,3 +138,43 @@ def test_unreadable_store_in_place_is_reported_not_moved(tmp_path):
     assert s.corrupt is not None and "not a regular file" in s.corrupt
     assert path.is_dir() and not [f for f in tmp_path.iterdir() if ".corrupt-" in f.name]
     assert os.listdir(tmp_path) == [path.name]
+
+
+@pytest.mark.timeout(180)
+def test_onboard_process_reports_a_corrupt_store_on_stderr_and_statustext(tmp_path):
+    """The real `gcs onboard run` process (launched with `gcs sim`): its stored parameter file
+    is torn; it starts on the vehicle file's values, keeps the file aside, says so on stderr
+    and sends the STATUSTEXT to the ground."""
+    from pymavlink import mavutil
+
+    from gcs.experiments.launch import Launch, LaunchSpec, VehicleLaunch, free_port
+
+    cfg = load_vehicle(ROOT / "hil_configs" / "vehicles" / "px4_1.toml")
+    run_dir = tmp_path / "run"
+    store = param_file(run_dir / cfg.name, cfg.name)
+    store.parent.mkdir(parents=True)
+    store.write_text("1\t191\tCTL_KP\n")  # torn line
+    port = free_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    spec = LaunchSpec(
+        name="corrupt-store",
+        vehicles=[VehicleLaunch(cfg, (0.0, 0.0, 0.0), target="hover")],
+        ground_url=f"udpout:127.0.0.1:{port}",
+        sim_gcs_port=port,
+        duration_s=None,
+    )
+    texts: list[str] = []
+    try:
+        with Launch(spec, run_dir=run_dir) as launch:
+            end = time.monotonic() + 60  # a bound for a loaded machine
+            while time.monotonic() < end and not any("corrupt" in t for t in texts):
+                m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+                if m is not None and m.get_srcComponent() == 191:
+                    texts.append(m.text)
+            err = launch.onboards[cfg.name].stderr_tail(20000)
+    finally:
+        gcs.close()
+    assert any("params: stored file corrupt" in t for t in texts), texts
+    assert "parameter store corrupt" in err and str(store) in err
+    kept = [f for f in store.parent.iterdir() if ".corrupt-" in f.name]
+    assert len(kept) == 1 and kept[0].read_text() == "1\t191\tCTL_KP\n"
