@@ -13,6 +13,7 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -160,19 +161,29 @@ def test_onboard_process_reports_a_corrupt_store_on_stderr_and_statustext(tmp_pa
         name="corrupt-store",
         vehicles=[VehicleLaunch(cfg, (0.0, 0.0, 0.0), target="hover")],
         ground_url=f"udpout:127.0.0.1:{port}",
-        sim_gcs_port=port,
+        sim_gcs_port=0,  # only the onboard process talks to this ground port
         duration_s=None,
     )
     texts: list[str] = []
+    seen, stop = threading.Event(), threading.Event()
+
+    def listen() -> None:  # from before the launch: the text is sent once, at start
+        while not stop.is_set():
+            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+            if m is not None and m.get_srcComponent() == 191:
+                texts.append(m.text)
+                if "corrupt" in m.text:
+                    seen.set()
+
+    th = threading.Thread(target=listen, daemon=True)
+    th.start()
     try:
         with Launch(spec, run_dir=run_dir) as launch:
-            end = time.monotonic() + 60  # a bound for a loaded machine
-            while time.monotonic() < end and not any("corrupt" in t for t in texts):
-                m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
-                if m is not None and m.get_srcComponent() == 191:
-                    texts.append(m.text)
+            seen.wait(60)  # a bound for a loaded machine
             err = launch.onboards[cfg.name].stderr_tail(20000)
     finally:
+        stop.set()
+        th.join(5)
         gcs.close()
     assert any("params: stored file corrupt" in t for t in texts), texts
     assert "parameter store corrupt" in err and str(store) in err
