@@ -148,8 +148,10 @@ class MavlinkBoard:
     loop that sends faster (the onboard loop at the camera rate) is not doubled by re-sends.
     A reader thread keeps the latest ATTITUDE / DISTANCE_SENSOR / SYS_STATUS / HEARTBEAT;
     :meth:`add_listener` hands other messages of the autopilot (e.g. the PX4Flow's forwarded
-    OPTICAL_FLOW) to a callback; ``record`` gets every frame received, as it arrived (a .tlog).  :meth:`start_offboard` is the acknowledged start of a
-    companion computer (level setpoints streaming, OFFBOARD, arm).  With ``heartbeat_hz`` the
+    OPTICAL_FLOW) to a callback; ``record`` gets every frame received, as it arrived, and
+    ``record_sent`` every frame sent, as this link's one encoder packed it (the link's tlog; sends
+    are serialized, so frames reach it in sequence-number order).  :meth:`start_offboard` is the
+    acknowledged start of a companion computer (level setpoints streaming, OFFBOARD, arm).  With ``heartbeat_hz`` the
     board also sends HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) as ``source_component``.
     ``telemetry().time_s`` is the receive time of the last ATTITUDE (else of the last message).
     """
@@ -168,6 +170,7 @@ class MavlinkBoard:
         source_component: int = 190,
         heartbeat_hz: float = 0.0,
         record: Callable[[bytes], None] | None = None,
+        record_sent: Callable[[bytes], None] | None = None,
     ) -> None:
         self.conn = (
             connect(
@@ -183,6 +186,10 @@ class MavlinkBoard:
         self.heartbeat_s = 1.0 / heartbeat_hz if heartbeat_hz > 0 else 0.0
         self._listeners: dict[str, list[Callable[[Any], None]]] = {}
         self.record = record
+        self.record_sent = record_sent
+        self._tx_lock = threading.Lock()  # the keepalive thread and the caller both send
+        if record_sent is not None:
+            self.conn.mav.set_send_callback(self._on_sent)
         self._att_t: float | None = None
         self.sent = 0
         self.mv = dialect()
@@ -236,6 +243,11 @@ class MavlinkBoard:
             for fn in self._listeners.get(t, ()):
                 fn(m)
 
+    def _on_sent(self, msg: Any) -> None:
+        """pymavlink's send callback (under ``_tx_lock``): the frame as packed and written."""
+        if self.record_sent is not None:
+            self.record_sent(bytes(msg.get_msgbuf()))
+
     def set_signing_key(self, key: bytes | None) -> None:
         """Sign with, and require, ``key`` from now on (None: unsigned) — the vehicle's key
         changed (SETUP_SIGNING)."""
@@ -261,7 +273,7 @@ class MavlinkBoard:
                     self._send(sp)
             if self.heartbeat_s and time.monotonic() >= next_hb:
                 next_hb = time.monotonic() + self.heartbeat_s
-                with contextlib.suppress(OSError):
+                with contextlib.suppress(OSError), self._tx_lock:
                     self.conn.mav.heartbeat_send(
                         self.mv.MAV_TYPE_ONBOARD_CONTROLLER, self.mv.MAV_AUTOPILOT_INVALID, 0, 0, 0
                     )
@@ -284,10 +296,11 @@ class MavlinkBoard:
             | self.mv.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
         )
         try:
-            self.conn.mav.set_attitude_target_send(
-                int(self.clock.now() * 1000) & 0xFFFFFFFF, *self.target, mask, q,
-                0.0, 0.0, float(sp.yaw_rate_rad_s), float(min(max(sp.thrust, 0.0), 1.0)),
-            )  # fmt: skip
+            with self._tx_lock:
+                self.conn.mav.set_attitude_target_send(
+                    int(self.clock.now() * 1000) & 0xFFFFFFFF, *self.target, mask, q,
+                    0.0, 0.0, float(sp.yaw_rate_rad_s), float(min(max(sp.thrust, 0.0), 1.0)),
+                )  # fmt: skip
             self.sent += 1
             self._sent_at = time.monotonic()
         except OSError as e:
@@ -328,7 +341,8 @@ class MavlinkBoard:
         p = [*params, *([0.0] * (7 - len(params)))][:7]
         with self._lock:
             self._acks.pop(command, None)
-        self.conn.mav.command_long_send(*self.target, command, 0, *p)
+        with self._tx_lock:
+            self.conn.mav.command_long_send(*self.target, command, 0, *p)
         end = time.monotonic() + timeout_s
         with self._ack_cond:
             while command not in self._acks:

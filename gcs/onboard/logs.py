@@ -10,7 +10,10 @@
   OPTICAL_FLOW, SYS_STATUS, HEARTBEAT, COMMAND_ACK, …) and from a PX4Flow on its own port.
   What the process sends to its autopilot (SET_ATTITUDE_TARGET, its commands) is not in it:
   those frames carry the same system and component ids as the ground link's but the autopilot
-  link's sequence numbers, which would read as losses; the setpoints are the CSV's ``sp_*``.
+  link's sequence numbers, which would read as losses.  They go, with everything received on
+  that link, to the board link's own file ``<name>-<stamp>.board.mavlink`` (same format; a
+  suffix pymavlink reads as a MAVLink log, and one that ``*.tlog`` globs of the ground-link
+  logs do not pick up).
 * :class:`ExperimentLog` — a columnar CSV, one row per control step, columns :data:`COLUMNS`
   (SI units, frames in the names: ``_cam`` camera optical, ``_o`` odometry frame O, ``_i`` IMU
   frame I, ``truth_*`` world NED).  ``t_s`` is the control step's time on the run's clock;

@@ -7,7 +7,8 @@ as component 191 of the vehicle's system id), the PX4Flow (``px4flow.url``; empt
 OPTICAL_FLOW messages the MAVLink board forwards, through its listener), the camera (``camera.source``), the
 detector (:class:`gcs.vision.detector.RingDetector` for the calibration and the pattern size of
 ``[pattern]`` — the swarm's patterns share one size, documented choice), the logs
-(``<log_dir>/<name>-<YYYYmmdd-HHMMSS>.tlog`` and ``.csv``) and the ground relay.  Both MAVLink
+(``<log_dir>/<name>-<YYYYmmdd-HHMMSS>.tlog`` and ``.csv``; a MAVLink board's link also
+``.board.mavlink``, :mod:`gcs.onboard.logs`) and the ground relay.  Both MAVLink
 links sign with the vehicle's key (:func:`vehicle_key`; docs/ONBOARD.md, "Signing").
 
 Order: detector (warmed up), camera (one frame read), board (armed), PX4Flow, relay.
@@ -207,10 +208,12 @@ def open_board(
     clock: Clock,
     signing_key: bytes | None = None,
     record: Callable[[bytes], None] | None = None,
+    link_log: Callable[[bytes], None] | None = None,
 ) -> Any:
     """Open (and start) the flight board named by ``cfg.board``; LinkError names the URL.
-    A MAVLink board signs with ``signing_key`` (the vehicle's key) and requires it, and hands
-    every frame it receives to ``record`` (the .tlog).
+    A MAVLink board signs with ``signing_key`` (the vehicle's key) and requires it, hands
+    every frame it receives to ``record`` (the .tlog) and every frame it sends or receives to
+    ``link_log`` (the board link's own tlog).
 
     A MAVLink board gets a ``px4flow`` attribute: a :class:`Px4FlowReader` fed with the
     OPTICAL_FLOW messages the autopilot forwards."""
@@ -226,6 +229,11 @@ def open_board(
         return board
     from gcs.links.mavlink import MavlinkBoard
 
+    def received(buf: bytes) -> None:
+        for fn in (record, link_log):
+            if fn is not None:
+                fn(buf)
+
     mb = MavlinkBoard(
         cfg.board.url,
         cfg.sysid,
@@ -236,7 +244,8 @@ def open_board(
         source_component=COMPID,
         heartbeat_hz=COMPANION_HEARTBEAT_HZ,
         signing_key=signing_key,
-        record=record,
+        record=received,
+        record_sent=link_log,
     )
     flow = Px4FlowReader(None, clock)
     mb.add_listener("OPTICAL_FLOW", flow.feed)
@@ -385,7 +394,12 @@ def run_onboard(
             opened.append(camera)
         first_frame(camera, FIRST_FRAME_S)
         if board is None:
-            board = open_board(cfg, clock, keys.key, record=tlog.write_packet)
+            link_log = None
+            if cfg.board.protocol == BoardProtocol.MAVLINK:
+                board_tlog = TlogWriter(base.with_suffix(".board.mavlink"), clock)
+                opened.append(board_tlog)
+                link_log = board_tlog.write_packet
+            board = open_board(cfg, clock, keys.key, record=tlog.write_packet, link_log=link_log)
             opened.append(board)
         flow = None
         if cfg.px4flow.url:

@@ -175,3 +175,30 @@ def test_tlogs_read_by_pymavlink_tools(demo_run):
         assert "Total time in air" in _tool("mavflighttime.py", str(tlog))
         summary = _tool("mavsummarize.py", str(tlog))
         assert "Num Flights" in summary and "Total time (mm:ss)" in summary
+
+
+@pytest.mark.timeout(180)
+def test_board_link_logs_read_by_pymavlink_tools(demo_run):
+    """Each onboard's autopilot link has its own log (`.board.mavlink`, outside the `*.tlog`
+    glob): mavloss.py finds no loss on it (the onboard's frames numbered by that link's one
+    encoder, the autopilot's by its own), mavlogdump.py reads every frame, among them the
+    SET_ATTITUDE_TARGET and COMMAND_LONG the onboard sent and the ATTITUDE it received."""
+    out, p = demo_run
+    assert p.returncode == 0, p.stderr[-3000:]
+    logs = sorted(out.glob("*/*.board.mavlink"))
+    assert [x.parent.name for x in logs] == ["follower1", "follower2", "leader"]
+    for log in logs:
+        n = _frame_count(log)
+        assert n > 200
+        loss = _tool("mavloss.py", str(log))
+        assert f"Total: {n} packets, 0 lost 0.0%" in loss, loss
+        sources = {tuple(int(x) for x in ln.split()[:2]) for ln in loss.splitlines()
+                   if ln.strip()[:1].isdigit()}  # fmt: skip
+        sysid = int(log.parent.name != "leader") + int(log.parent.name == "follower2") + 1
+        assert sources == {(sysid, 191), (sysid, 1)}, loss
+        dump = _tool("mavlogdump.py", str(log)).splitlines()
+        assert len(dump) == n
+        types = {ln.split(": ", 1)[1].split(" ", 1)[0] for ln in dump}
+        assert {"SET_ATTITUDE_TARGET", "COMMAND_LONG", "HEARTBEAT", "ATTITUDE"} <= types, types
+        sent = [ln for ln in dump if "SET_ATTITUDE_TARGET" in ln]
+        assert len(sent) > n // 10 and all(f"target_system : {sysid}" in ln for ln in sent)
