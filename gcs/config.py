@@ -32,6 +32,8 @@ from pydantic import (
 from gcs.errors import ConfigError, ConfigProblem
 from gcs.geometry import FACINGS as _FACING
 from gcs.geometry import rotation_zyx
+from gcs.planner_params import validate_params
+from gcs.units import check_physical
 
 # --------------------------------------------------------------------------------------------
 # helpers
@@ -64,56 +66,9 @@ BodyM = Annotated[float, Field(ge=-5.0, le=5.0)]
 BodyVec3 = tuple[BodyM, BodyM, BodyM]
 
 
-# Physically sensible magnitudes by unit suffix of the field name (longest suffix first);
-# fields with tighter limits say so in their own Field(...).  A value outside is a typo or an
-# attack, never a flight: 10 km of GPS-less flight, a day of time, 1 km/s.
-_UNIT_RANGES: tuple[tuple[str, float, str], ...] = (
-    ("_per_rad", 1e6, ""),
-    ("_m_s2", 1e3, "m/s^2"),
-    ("_m_s", 1e3, "m/s"),
-    ("_1_m", 1e3, "1/m"),
-    ("_deg", 360.0, "deg"),
-    ("_rad", 10.0, "rad"),
-    ("_hz", 1e4, "Hz"),
-    ("_kg", 1e3, "kg"),
-    ("_m", 1e4, "m"),
-    ("_s", 1e5, "s"),
-    ("_n", 1e5, "N"),
-    ("_v", 1e3, "V"),
-)
-_DEFAULT_RANGE = 1e6
-
-
-def physical_bound(field_name: str) -> tuple[float, str]:
-    """(largest magnitude, unit) a float field named ``field_name`` may hold."""
-    for suffix, bound, unit in _UNIT_RANGES:
-        if field_name.endswith(suffix):
-            return bound, unit
-    return _DEFAULT_RANGE, ""
-
-
-def check_physical(value: Any, field_name: str) -> Any:
-    """``value`` unchanged if every float in it (a number, or nested tuples/lists of numbers)
-    is within :func:`physical_bound` of its field; ValueError naming the element if not.
-    (NaN and infinities are refused earlier: the models set ``allow_inf_nan=False``.)"""
-    bound, unit = physical_bound(field_name)
-
-    def walk(v: Any, where: str) -> None:
-        if isinstance(v, float) and not abs(v) <= bound:
-            at = f"{where} = " if where else ""
-            u = f" {unit}" if unit else ""
-            raise ValueError(f"{at}{v:g}{u} is not a physical value (|x| <= {bound:g}{u})")
-        if isinstance(v, (tuple, list)):
-            for i, x in enumerate(v):
-                walk(x, f"{where}[{i}]")
-
-    walk(value, "")
-    return value
-
-
 class _Model(BaseModel):
     """Base of every config model: unknown fields refused, values frozen, every float finite
-    and within the physical range of its unit (:func:`physical_bound`)."""
+    and within the physical range of its unit (:func:`gcs.units.physical_bound`)."""
 
     model_config = ConfigDict(
         extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False
@@ -566,22 +521,16 @@ class ScenarioVehicle(_Model):
 class PlannerConfig(_Model):
     name: Literal["none", "hover", "formation", "fss", "coverage"] = "none"
     params: dict[str, Any] = Field(
-        {}, description="Planner parameters; typed per planner in gcs/planners/params.py."
+        {}, description="Planner parameters; typed per planner in gcs/planner_params.py."
     )
 
     @model_validator(mode="after")
     def _typed_params(self) -> PlannerConfig:
-        if self.name == "none":  # nothing to type; and the class default is built at import,
-            return self  # when gcs.planners.params may be the module importing this one
-        from gcs.planners.params import validate_params
-
         validate_params(self.name, self.params)
         return self
 
     def typed_params(self) -> Any:
         """The validated parameter model of the named planner (None for none/hover)."""
-        from gcs.planners.params import validate_params
-
         return validate_params(self.name, self.params)
 
 

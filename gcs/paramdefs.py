@@ -15,6 +15,7 @@ degrees where the config field says ``_deg``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -99,34 +100,17 @@ def _get(obj: Any, path: str) -> Any:
     return obj
 
 
-def _follow(cfg: Any) -> dict[str, float] | None:
-    """FOLL_* values from a ``pattern:`` target spec; None for hover/path targets."""
-    onboard = getattr(cfg, "onboard", None)
-    spec = getattr(onboard, "target", "") if onboard is not None else ""
-    if not spec.strip().startswith("pattern:"):
-        return None
-    from gcs.onboard.targets import parse_target
-
-    t = parse_target(spec)
-    rel = t.relative_m
-    return {
-        "id": float(t.pattern_id if t.pattern_id is not None else 0),
-        "x": float(rel[0]),
-        "y": float(rel[1]),
-        "z": float(rel[2]),
-        "height": float(t.height_m or 0.0),
-        "ff": 1.0 if t.velocity_ff else 0.0,
-    }
-
-
-def config_to_params(cfg: Any) -> dict[str, tuple[ParamDef, int | float]]:
+def config_to_params(
+    cfg: Any, follow: Mapping[str, float] | None
+) -> dict[str, tuple[ParamDef, int | float]]:
     """The parameters a VehicleConfig stands for: name → (definition, value).
 
     ``None`` fields become their documented sentinel (PAT_ID -1, PAT_D_IN 0).  FOLL_* appear
-    only when ``onboard.target`` is a ``pattern:`` spec.
+    only with ``follow``, the values of a ``pattern:`` target by the part of their field after
+    ``:`` (:func:`gcs.onboard.targets.follow_values` of ``onboard.target``; the target spec is
+    the onboard's, so the caller parses it).
     """
     out: dict[str, tuple[ParamDef, int | float]] = {}
-    follow = _follow(cfg)
     for p in PARAMS:
         if ":" in p.field:
             if follow is None:

@@ -244,7 +244,7 @@ TAKEOFF_TIMEOUT_S = 60.0
 
 class MissionClock:
     """Mission time [s] for the live view: simulated time since the first vehicle left the
-    ground (the report's time axis, :func:`gcs.runreport.takeoff_time`); 0 before take-off."""
+    ground (the report's time axis, :func:`gcs.experiments.report.takeoff_time`); 0 before take-off."""
 
     def __init__(self, truth_csv: Path, sim_time: Any) -> None:
         self.truth_csv, self.sim_time = truth_csv, sim_time
@@ -252,7 +252,7 @@ class MissionClock:
         self._next = 0.0
 
     def now(self) -> float:
-        from gcs.runreport import takeoff_time
+        from gcs.experiments.report import takeoff_time
 
         if self.t0 is None and time.monotonic() >= self._next:
             self._next = time.monotonic() + 0.5
@@ -410,8 +410,8 @@ def demo(
 ) -> None:
     """Simulate 3 vehicles in line: take off, the leader flies, the followers keep spacing."""
     from gcs.experiments.launch import Launch, free_port_block, run_dir_for
+    from gcs.experiments.report import load_run, write_report
     from gcs.links.ground import GroundStation
-    from gcs.runreport import load_run, write_report
 
     if board not in ("mavlink", "mikrokopter"):
         fail(f"--board: {board!r}: expected mavlink or mikrokopter", 2)

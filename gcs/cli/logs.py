@@ -31,7 +31,7 @@ JsonOpt = typer.Option(False, "--json", help="Print JSON on stdout.")
 
 def _info(root: Path, p: Path) -> dict[str, Any]:
     """What ``list`` and ``show`` say about the run folder ``p``."""
-    from gcs.runreport import load_run
+    from gcs.experiments.report import load_run
 
     man = _manifest(p)
     row: dict[str, Any] = {
@@ -69,7 +69,7 @@ def _manifest(p: Path) -> dict[str, Any]:
 
 def _resolve(run: str, runs: Path) -> Path:
     """RUN as a path, a name under ``runs``, or ``latest``; UsageError if none is a run."""
-    from gcs.runreport import find_runs
+    from gcs.experiments.report import find_runs
 
     if run == "latest":
         found = find_runs(runs)
@@ -90,7 +90,7 @@ def list_runs(
     wide: bool = WideOpt,
 ) -> None:
     """List the runs: vehicles, duration, .tlog files, scenario, report."""
-    from gcs.runreport import find_runs
+    from gcs.experiments.report import find_runs
 
     base = root or runs
     rows = [_info(base, p) for p in find_runs(base)]
@@ -154,8 +154,8 @@ def export(
     json_out: bool = JsonOpt,
 ) -> None:
     """Write one file per vehicle for PlotJuggler / Foxglove (CSV or MCAP)."""
+    from gcs.experiments.report import load_run
     from gcs.onboard.log_export import write_csv, write_mcap
-    from gcs.runreport import load_run
 
     if fmt not in ("csv", "mcap"):
         raise UsageError(f"--format {fmt}: must be 'csv' or 'mcap'")

@@ -2,7 +2,7 @@
 
 Writes ``trajectories.png`` (top view with obstacles), ``distances.png`` (relative distance from
 the onboard cameras against ground truth, as the paper's Fig. 19/21), ``errors.png`` (control
-errors over time) and ``report.md`` embedding them; see :mod:`gcs.runreport`.
+errors over time) and ``report.md`` embedding them; see :mod:`gcs.experiments.report`.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ def report(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Write plots and a Markdown summary of a run."""
-    from gcs.runreport import load_run, write_report
+    from gcs.experiments.report import load_run, write_report
 
     run = load_run(run_dir)
     res = write_report(run, out)

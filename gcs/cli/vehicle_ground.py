@@ -145,11 +145,12 @@ def configure(
     from gcs.config import load_vehicle
     from gcs.errors import LinkError
     from gcs.links.mav.params import same_value as _same_value
+    from gcs.onboard.targets import follow_values
     from gcs.paramdefs import config_to_params
 
     cfg = load_vehicle(vehicle_file)
     target = sysid if sysid is not None else cfg.sysid
-    wanted = config_to_params(cfg)
+    wanted = config_to_params(cfg, follow_values(cfg.onboard.target))
     from gcs.links.mav import metadata
 
     for name, (d, value) in wanted.items():  # refused before anything is sent

@@ -488,9 +488,9 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
     from gcs.config import load_scenario
     from gcs.experiments.launch import read_truth
     from gcs.fields import field_sensor_setup
+    from gcs.planner_params import FssScenarioParams
     from gcs.planners import fss, runner
     from gcs.planners.model import State
-    from gcs.planners.params import FssScenarioParams
 
     opt = opt or SwarmFlightOptions()
     if opt.field_source not in ("sensor", "ground"):

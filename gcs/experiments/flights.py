@@ -488,9 +488,9 @@ def launch_stack(spec: Any, sysids: list[int], port: int, ready_s: float = 30.0)
 
 
 def write_run_report(run_dir: Path) -> dict[str, Any]:
-    """``gcs report`` figures for the run (gcs.runreport), best effort."""
+    """``gcs report`` figures for the run (gcs.experiments.report), best effort."""
     try:
-        from gcs.runreport import load_run, write_report
+        from gcs.experiments.report import load_run, write_report
 
         return write_report(load_run(run_dir), None)
     except Exception as e:  # the flight's own results stay valid without the report

@@ -149,7 +149,7 @@ class Mission:
 
 WORKSPACE_M = 1e4
 """Largest |north|, |east|, |down| of a local-frame item [m]: 10 km, the range configs accept
-for any length (gcs.config.physical_bound); a mission beyond it is a typo, not a flight."""
+for any length (gcs.units.physical_bound); a mission beyond it is a typo, not a flight."""
 MAX_ALT_M = 1e5
 """Largest |altitude| of a global-frame item [m]."""
 MAX_ITEMS = 65535

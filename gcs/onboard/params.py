@@ -145,7 +145,7 @@ class OnboardParams:
         onboard = getattr(cfg, "onboard", None)
         self.encoding: Encoding = encoding or getattr(onboard, "param_encoding", "bytewise")
         self.defaults: dict[str, int | float] = {
-            n: v for n, (_, v) in config_to_params(cfg).items() if n in BY_NAME and ":" not in
+            n: v for n, (_, v) in config_to_params(cfg, None).items() if n in BY_NAME and ":" not in
             BY_NAME[n].field
         }  # fmt: skip
         self.values: dict[str, int | float] = dict(self.defaults)

@@ -289,6 +289,25 @@ FOLLOW_PARAMS = (
 )  # fmt: skip
 
 
+def follow_values(spec: str) -> dict[str, float] | None:
+    """The FOLL_* parameter values a ``pattern:`` target spec stands for, by the part of their
+    :data:`gcs.paramdefs.PARAMS` field after ``onboard.target:`` (id, x, y, z, height, ff);
+    None for hover and path targets."""
+    if not spec.strip().startswith("pattern:"):
+        return None
+    t = parse_target(spec)
+    assert isinstance(t, PatternHold)
+    rel = t.relative_m
+    return {
+        "id": float(t.pattern_id if t.pattern_id is not None else 0),
+        "x": float(rel[0]),
+        "y": float(rel[1]),
+        "z": float(rel[2]),
+        "height": float(t.height_m or 0.0),
+        "ff": 1.0 if t.velocity_ff else 0.0,
+    }
+
+
 def continues(old: Target, new: Target) -> bool:
     """``new`` only moves ``old``'s set-point: the same kind of target and, for a pattern, the
     same pattern, height mode and feed-forward (a new offset or a new hover point).  The loop

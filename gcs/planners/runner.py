@@ -11,14 +11,14 @@ from typing import Any
 import numpy as np
 
 from gcs.errors import UsageError
-from gcs.planners import constraints as C
-from gcs.planners.model import MavParams
-from gcs.planners.params import (
+from gcs.planner_params import (
     CoverageScenarioParams,
     FormationScenarioParams,
     FssScenarioParams,
     LocalizationParams,
 )
+from gcs.planners import constraints as C
+from gcs.planners.model import MavParams
 
 
 def _need(cfg: Any, name: str) -> Any:

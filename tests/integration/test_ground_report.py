@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs.experiments.report import load_run, relative_distances, summarize
 from gcs.onboard.logs import ExperimentLog
-from gcs.runreport import load_run, relative_distances, summarize
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -205,7 +205,7 @@ def test_camera_vs_truth_at_the_frames_capture_time(process_run):
 
 
 def test_one_time_axis_from_take_off(process_run):
-    from gcs.runreport import mission_time
+    from gcs.experiments.report import mission_time
 
     run = process_run
     assert run.t0_sim == pytest.approx(TAKEOFF_SIM_S)
@@ -219,7 +219,7 @@ def test_plots_take_their_scale_and_target_from_the_data(process_run):
     import matplotlib
 
     matplotlib.use("Agg")
-    from gcs.runreport import fig_distances, fig_errors, fig_trajectories
+    from gcs.experiments.report import fig_distances, fig_errors, fig_trajectories
 
     run = process_run
     fig = fig_trajectories(run)
@@ -246,7 +246,7 @@ def test_plots_take_their_scale_and_target_from_the_data(process_run):
 
 
 def test_report_markdown_says_the_outcome_first_and_defines_its_measures(process_run):
-    from gcs.runreport import GLOSSARY, write_report
+    from gcs.experiments.report import GLOSSARY, write_report
 
     res = write_report(process_run)
     md = (process_run.path / "report.md").read_text().splitlines()
@@ -263,7 +263,7 @@ def test_report_markdown_says_the_outcome_first_and_defines_its_measures(process
 
 
 def test_logs_follow_a_simulator_that_slips_behind_real_time():
-    from gcs.runreport import Run, VehicleLog, log_offset
+    from gcs.experiments.report import Run, VehicleLog, log_offset
 
     t = np.arange(0.0, 20.0, 0.1)
     t_sim = 50.0 + 0.5 * t  # the simulator at half speed: the offset drifts by 10 s
@@ -277,7 +277,7 @@ def test_logs_follow_a_simulator_that_slips_behind_real_time():
 
 
 def test_verdict_from_the_true_errors(process_run):
-    from gcs.runreport import verdict
+    from gcs.experiments.report import verdict
 
     run = process_run
     rows = [{"vehicle": v.name, "final_mode": "landed"} for v in run.vehicles]

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs import inputs
-from gcs.config import check_physical, physical_bound
 from gcs.inputs import MAX_DEPTH, InputError
+from gcs.units import check_physical, physical_bound
 
 
 def test_limit_is_inclusive_and_one_more_byte_is_refused(tmp_path: Path, monkeypatch):

@@ -76,7 +76,7 @@ def test_serves_every_onboard_name_of_the_table(tmp_path):
     assert list(got) == table == list(NAMES)
     assert {m.param_count for m in got.values()} == {len(table)}
     assert [m.param_index for m in got.values()] == list(range(len(table)))
-    cfg_vals = config_to_params(s.base_cfg)
+    cfg_vals = config_to_params(s.base_cfg, None)
     assert got["CTL_KP"].param_value == pytest.approx(cfg_vals["CTL_KP"][1])
     assert got["FS_ALT_MAX"].param_value == pytest.approx(cfg_vals["FS_ALT_MAX"][1])
     assert got["PAT_ID"].param_type == mavlink.MAV_PARAM_TYPE_INT32

@@ -18,7 +18,7 @@ from gcs.errors import UsageError
 from gcs.links.mav import metadata
 from gcs.links.mav.params import is_int_type
 from gcs.onboard.params import NAMES, OnboardParams, param_file
-from gcs.onboard.targets import OdometryHover, TargetManager
+from gcs.onboard.targets import OdometryHover, TargetManager, follow_values
 from gcs.paramdefs import PARAMS, config_to_params
 from gcs.sim_vehicle import px4_params
 
@@ -42,7 +42,8 @@ def test_every_parameter_has_metadata():
 
 def test_shipped_vehicle_files_are_inside_the_ranges():
     for path in VEHICLES:
-        for name, (d, value) in config_to_params(load_vehicle(path)).items():
+        cfg = load_vehicle(path)
+        for name, (d, value) in config_to_params(cfg, follow_values(cfg.onboard.target)).items():
             assert metadata.check(name, value, d.component) is None, (path.name, name, value)
 
 

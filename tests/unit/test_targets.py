@@ -14,6 +14,7 @@ from gcs.onboard.targets import (
     PatternHold,
     TargetManager,
     Trajectory,
+    follow_values,
     parse_target,
 )
 
@@ -195,3 +196,10 @@ def test_follow_velocity_feed_forward_parameter_and_spec_option():
     assert tm.set_param("FOLL_VEL_FF", 1) and tm.command_follow(1)
     assert tm.target.velocity_ff
     assert tm.previous is t  # still the first one: the loop has not taken the change yet
+
+
+def test_follow_values_of_a_pattern_target_and_none_for_others():
+    got = follow_values("pattern:3@2,-1,0.5;height=1.5;no-ff")
+    assert got == {"id": 3.0, "x": 2.0, "y": -1.0, "z": 0.5, "height": 1.5, "ff": 0.0}
+    assert follow_values("pattern:any")["id"] == 0.0
+    assert follow_values("hover") is None and follow_values("path:0,0,-1;1,0,-1@0.5") is None

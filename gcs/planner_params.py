@@ -19,7 +19,7 @@ from pydantic import (
     model_validator,
 )
 
-from gcs.config import check_physical
+from gcs.units import check_physical
 
 Vec3 = tuple[float, float, float]
 Vec2 = tuple[float, float]
@@ -27,7 +27,7 @@ Facing = Literal["forward", "backward", "left", "right", "down", "up"]
 
 
 class _M(BaseModel):
-    """Every float finite and within the physical range of its unit (gcs.config)."""
+    """Every float finite and within the physical range of its unit (gcs.units)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
