@@ -2,8 +2,9 @@
 vectors, used by :mod:`gcs.planners.formation` for the forward-difference gradients of SLSQP.
 
 Each kernel is a loop transcription of the numpy reference functions of ``formation.py``
-(``rollout``, ``shape_scale``, ``hull_clearance``, ``penalty_11``, ``penalty_12``,
-``FormationPlanner.leader_cost`` / ``leader_constraints`` / ``followers_cost``);
+(``rollout``, ``penalty_11``, ``penalty_12``, ``FormationPlanner.leader_cost`` /
+``leader_constraints`` / ``followers_cost``) and ``constraints.py`` (``shape_scale``,
+``hull_clearance``);
 ``tests/unit/test_formation.py`` checks them against each other.  Frames and units as in
 ``formation.py``: world NED [m], heading theta [rad] from north towards east, curvature k [1/m]
 positive for right turns, q [m] positive to the right, vertical speed w [m/s] positive up.
@@ -11,11 +12,11 @@ positive for right turns, q [m] positive to the right, vertical speed w [m/s] po
 Obstacles (vertical prisms) enter as ``ov (n_o, V, 2)`` vertices (north, east) [m], ``onv (n_o,)``
 vertex counts and ``orad (n_o,)`` radii: obstacle l is the set of points within orad[l] of the
 convex polygon ov[l, :onv[l]] (counter-clockwise in the (north, east) plane) — a cylinder is one
-vertex with its radius, a polygon its vertices with radius 0 (``formation.obstacle_arrays``).
+vertex with its radius, a polygon its vertices with radius 0 (``constraints.obstacle_arrays``).
 Distances are signed (negative inside): :func:`obs_point_dist`, :func:`obs_seg_dist` (a segment:
 Euclidean distance when apart, minus the penetration depth by the separating-axis theorem when
 they overlap) and :func:`obs_line_interval` (where a line comes within a distance of it).  For
-cylinders they reduce to the closed forms of ``formation.point_clearance`` / ``hull_clearance`` /
+cylinders they reduce to the closed forms of ``constraints.point_clearance`` / ``hull_clearance`` /
 ``shape_scale``; the polygon cases are tested against shapely.
 """
 
@@ -226,7 +227,7 @@ def obs_line_interval(px, py, nx, ny, c, ov, onv, orad, ell):
 @njit(cache=True, inline="always")
 def sigma_at(px, py, th, qmin, qmax, ov, onv, orad, c_req, smin):
     """Lateral shape scale in [smin, 1] at a leader sample: the largest sigma for which the hull
-    segment [sigma qmin, sigma qmax] keeps c_req [m] from every obstacle (formation.shape_scale).
+    segment [sigma qmin, sigma qmax] keeps c_req [m] from every obstacle (constraints.shape_scale).
 
     Along the right normal n the line comes within c_req of obstacle l on (lo, hi): entirely
     right of the leader -> sigma <= lo/qmax, entirely left -> sigma <= hi/qmin, covering the

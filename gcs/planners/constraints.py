@@ -587,3 +587,118 @@ def check(
         localization=loc,
         detail={"links_soft": links_soft, "min_distance_m": dmin, "links": L_hard},
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# obstacle distances of the formation hull (vertical prisms: cylinders and convex polygons)
+
+
+def obstacle_arrays(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Obstacles for the compiled kernels (``_formation_kernels``): vertices (n_o, V, 2)
+    (north, east) [m] counter-clockwise in that plane, vertex counts (n_o,), radii (n_o,) [m].
+    A cylinder is its centre with its radius; a polygon its vertices with radius 0 — the true
+    distance to the polygon, not an enclosing circle.  A polygon that is not convex (the
+    config asks for convex ones) is replaced by its convex hull (conservative)."""
+    polys: list[np.ndarray] = []
+    rad: list[float] = []
+    for ob in obstacles:
+        if isinstance(ob, CircleObstacle):
+            polys.append(np.asarray(ob.center, float).reshape(1, 2))
+            rad.append(float(ob.radius))
+        else:
+            polys.append(convex_ccw(np.asarray(ob.vertices, float)))
+            rad.append(0.0)
+    V = max((len(v) for v in polys), default=1)
+    ov = np.zeros((len(polys), V, 2))
+    for i, v in enumerate(polys):
+        ov[i, : len(v)] = v
+    return ov, np.array([len(v) for v in polys], np.int64), np.array(rad, float)
+
+
+def convex_ccw(v: np.ndarray) -> np.ndarray:
+    """The convex hull of the vertices v (k, 2), counter-clockwise in the (north, east) plane
+    (the polygon itself when it is convex; collinear vertices dropped)."""
+    from scipy.spatial import ConvexHull
+
+    return v[ConvexHull(v).vertices]  # scipy: counter-clockwise for 2-D hulls
+
+
+def circles_of(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
+    """Obstacles as circles: centres (n_o, 2) NED [m], radii (n_o,) [m] (a polygon by its
+    enclosing circle about the vertex mean).  Used only by the numpy reference functions
+    below (:func:`point_clearance`, :func:`hull_clearance`, :func:`shape_scale`, the
+    formation planner's ``leader_cost`` / ``followers_cost``), which are written for
+    cylinders; the planner itself uses the true polygon distances of the kernels."""
+    cs, rs = [], []
+    for ob in obstacles:
+        if isinstance(ob, CircleObstacle):
+            cs.append(ob.center)
+            rs.append(ob.radius)
+        else:
+            v = np.asarray(ob.vertices, float)
+            c = v.mean(0)
+            cs.append(tuple(c))
+            rs.append(float(np.linalg.norm(v - c, axis=1).max()))
+    return np.array(cs, float).reshape(-1, 2), np.array(rs, float)
+
+
+def point_clearance(p: np.ndarray, cs: np.ndarray, rs: np.ndarray) -> np.ndarray:
+    """Distance [m] from points (..., 2+) to each circle boundary: (..., n_o)."""
+    return np.linalg.norm(p[..., None, :2] - cs, axis=-1) - rs
+
+
+def hull_clearance(
+    pos: np.ndarray,
+    th: np.ndarray,
+    qmin: float | np.ndarray,
+    qmax: float | np.ndarray,
+    cs: np.ndarray,
+    rs: np.ndarray,
+) -> np.ndarray:
+    """Clearance [m] between each obstacle and the followers' hull projected onto the plane
+    orthogonal to the trajectory (the lateral segment [qmin, qmax] through each sample; qmin,
+    qmax scalars or shaped like th).  pos (..., 3), th (...) -> (..., n_o)."""
+    nrm = np.stack([-np.sin(th), np.cos(th)], -1)  # right normal
+    qmin = np.asarray(qmin, float)[..., None]
+    qmax = np.asarray(qmax, float)[..., None]
+    a = pos[..., :2] + qmin * nrm
+    b = pos[..., :2] + qmax * nrm
+    ab = (b - a)[..., None, :]
+    ac = cs - a[..., None, :]
+    L2 = np.maximum((ab**2).sum(-1), 1e-12)
+    t = np.clip((ac * ab).sum(-1) / L2, 0.0, 1.0)
+    closest = a[..., None, :] + t[..., None] * ab
+    return np.linalg.norm(cs - closest, axis=-1) - rs
+
+
+def shape_scale(
+    pos: np.ndarray,
+    th: np.ndarray,
+    qmin: float,
+    qmax: float,
+    cs: np.ndarray,
+    rs: np.ndarray,
+    c_req: float,
+    sigma_min: float,
+) -> np.ndarray:
+    """Lateral scale sigma (...) in [sigma_min, 1] of the hull [sigma qmin, sigma qmax] at
+    samples pos (..., 3), th (...): the largest one keeping c_req [m] from every circle.
+
+    Along the right normal n through the sample, circle l (centre offset t along n, distance
+    e along the heading) reaches within c_req of the line on (t - a, t + a) with
+    a = sqrt((r_l + c_req)^2 - e^2): entirely right of the leader -> sigma <= (t - a)/qmax,
+    entirely left -> sigma <= (t + a)/qmin; covering the leader itself -> sigma_min.
+    """
+    nrm = np.stack([-np.sin(th), np.cos(th)], -1)
+    dc = cs - pos[..., None, :2]  # (..., n_o, 2)
+    t = (dc * nrm[..., None, :]).sum(-1)
+    e2 = (dc**2).sum(-1) - t**2
+    R = rs + c_req
+    near = e2 < R**2
+    a = np.sqrt(np.maximum(R**2 - e2, 0.0))
+    right, left = t - a >= 0, t + a <= 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_r = np.where(qmax > 0, (t - a) / qmax if qmax > 0 else 1.0, 1.0)
+        s_l = np.where(qmin < 0, (t + a) / qmin if qmin < 0 else 1.0, 1.0)
+    s = np.where(~near, 1.0, np.where(right, s_r, np.where(left, s_l, sigma_min)))
+    return np.maximum(np.minimum(s.min(-1) if s.shape[-1] else 1.0, 1.0), sigma_min)

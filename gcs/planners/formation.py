@@ -20,8 +20,8 @@ length), sigma q_i to the side and h_i above it, with the leader's heading there
 Temporary change of shape (``sigma``, our addition for the paper's "only if it is enforced by
 environmental constraints, e.g. in narrow passages"): at every sample of the leader's path the
 lateral offsets are scaled by the largest ``sigma`` in ``[sigma_min, 1]`` for which the hull
-segment keeps ``clear_req`` (default r_s) from every obstacle (:func:`shape_scale`, closed form
-for circles).  sigma = 1 everywhere the environment leaves room, so the shape changes exactly
+segment keeps ``clear_req`` (default r_s) from every obstacle (``constraints.shape_scale``,
+closed form for circles).  sigma = 1 everywhere the environment leaves room, so the shape changes exactly
 where (and as much as) the obstacles force it; ``sigma_min`` keeps every pair of members at
 least ``d_safe + pair_margin`` apart.  The leader's cost pays ``gamma * integral (1 - sigma) dt``
 so it prefers routes that keep the shape.
@@ -257,121 +257,6 @@ def rollout_reference(
     )
 
 
-# ----------------------------------------------------------------------------------------------
-# obstacle distances (vertical prisms: cylinders and convex polygons)
-
-
-def obstacle_arrays(obstacles: Sequence[C.Obstacle]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Obstacles for the compiled kernels (``_formation_kernels``): vertices (n_o, V, 2)
-    (north, east) [m] counter-clockwise in that plane, vertex counts (n_o,), radii (n_o,) [m].
-    A cylinder is its centre with its radius; a polygon its vertices with radius 0 — the true
-    distance to the polygon, not an enclosing circle.  A polygon that is not convex (the
-    config asks for convex ones) is replaced by its convex hull (conservative)."""
-    polys: list[np.ndarray] = []
-    rad: list[float] = []
-    for ob in obstacles:
-        if isinstance(ob, C.CircleObstacle):
-            polys.append(np.asarray(ob.center, float).reshape(1, 2))
-            rad.append(float(ob.radius))
-        else:
-            polys.append(_convex_ccw(np.asarray(ob.vertices, float)))
-            rad.append(0.0)
-    V = max((len(v) for v in polys), default=1)
-    ov = np.zeros((len(polys), V, 2))
-    for i, v in enumerate(polys):
-        ov[i, : len(v)] = v
-    return ov, np.array([len(v) for v in polys], np.int64), np.array(rad, float)
-
-
-def _convex_ccw(v: np.ndarray) -> np.ndarray:
-    """The convex hull of the vertices v (k, 2), counter-clockwise in the (north, east) plane
-    (the polygon itself when it is convex; collinear vertices dropped)."""
-    from scipy.spatial import ConvexHull
-
-    return v[ConvexHull(v).vertices]  # scipy: counter-clockwise for 2-D hulls
-
-
-def circles_of(obstacles: Sequence[C.Obstacle]) -> tuple[np.ndarray, np.ndarray]:
-    """Obstacles as circles: centres (n_o, 2) NED [m], radii (n_o,) [m] (a polygon by its
-    enclosing circle about the vertex mean).  Used only by the numpy reference functions
-    below (:func:`point_clearance`, :func:`hull_clearance`, :func:`shape_scale`, the
-    planner's ``leader_cost`` / ``followers_cost``), which are written for cylinders; the
-    planner itself uses the true polygon distances of the kernels."""
-    cs, rs = [], []
-    for ob in obstacles:
-        if isinstance(ob, C.CircleObstacle):
-            cs.append(ob.center)
-            rs.append(ob.radius)
-        else:
-            v = np.asarray(ob.vertices, float)
-            c = v.mean(0)
-            cs.append(tuple(c))
-            rs.append(float(np.linalg.norm(v - c, axis=1).max()))
-    return np.array(cs, float).reshape(-1, 2), np.array(rs, float)
-
-
-def point_clearance(p: np.ndarray, cs: np.ndarray, rs: np.ndarray) -> np.ndarray:
-    """Distance [m] from points (..., 2+) to each circle boundary: (..., n_o)."""
-    return np.linalg.norm(p[..., None, :2] - cs, axis=-1) - rs
-
-
-def hull_clearance(
-    pos: np.ndarray,
-    th: np.ndarray,
-    qmin: float | np.ndarray,
-    qmax: float | np.ndarray,
-    cs: np.ndarray,
-    rs: np.ndarray,
-) -> np.ndarray:
-    """Clearance [m] between each obstacle and the followers' hull projected onto the plane
-    orthogonal to the trajectory (the lateral segment [qmin, qmax] through each sample; qmin,
-    qmax scalars or shaped like th).  pos (..., 3), th (...) -> (..., n_o)."""
-    nrm = np.stack([-np.sin(th), np.cos(th)], -1)  # right normal
-    qmin = np.asarray(qmin, float)[..., None]
-    qmax = np.asarray(qmax, float)[..., None]
-    a = pos[..., :2] + qmin * nrm
-    b = pos[..., :2] + qmax * nrm
-    ab = (b - a)[..., None, :]
-    ac = cs - a[..., None, :]
-    L2 = np.maximum((ab**2).sum(-1), 1e-12)
-    t = np.clip((ac * ab).sum(-1) / L2, 0.0, 1.0)
-    closest = a[..., None, :] + t[..., None] * ab
-    return np.linalg.norm(cs - closest, axis=-1) - rs
-
-
-def shape_scale(
-    pos: np.ndarray,
-    th: np.ndarray,
-    qmin: float,
-    qmax: float,
-    cs: np.ndarray,
-    rs: np.ndarray,
-    c_req: float,
-    sigma_min: float,
-) -> np.ndarray:
-    """Lateral scale sigma (...) in [sigma_min, 1] of the hull [sigma qmin, sigma qmax] at
-    samples pos (..., 3), th (...): the largest one keeping c_req [m] from every circle.
-
-    Along the right normal n through the sample, circle l (centre offset t along n, distance
-    e along the heading) reaches within c_req of the line on (t - a, t + a) with
-    a = sqrt((r_l + c_req)^2 - e^2): entirely right of the leader -> sigma <= (t - a)/qmax,
-    entirely left -> sigma <= (t + a)/qmin; covering the leader itself -> sigma_min.
-    """
-    nrm = np.stack([-np.sin(th), np.cos(th)], -1)
-    dc = cs - pos[..., None, :2]  # (..., n_o, 2)
-    t = (dc * nrm[..., None, :]).sum(-1)
-    e2 = (dc**2).sum(-1) - t**2
-    R = rs + c_req
-    near = e2 < R**2
-    a = np.sqrt(np.maximum(R**2 - e2, 0.0))
-    right, left = t - a >= 0, t + a <= 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_r = np.where(qmax > 0, (t - a) / qmax if qmax > 0 else 1.0, 1.0)
-        s_l = np.where(qmin < 0, (t + a) / qmin if qmin < 0 else 1.0, 1.0)
-    s = np.where(~near, 1.0, np.where(right, s_r, np.where(left, s_l, sigma_min)))
-    return np.maximum(np.minimum(s.min(-1) if s.shape[-1] else 1.0, 1.0), sigma_min)
-
-
 def _extend(p: Any, dp: Any, x: np.ndarray, x0: float) -> np.ndarray:
     """p(x) for x >= x0, its tangent line below x0 (keeps a gradient inside obstacles)."""
     xc = np.maximum(x, x0)
@@ -544,8 +429,8 @@ class FormationPlanner:
         self.members = list(members)
         self.prm = prm
         self.obstacles = list(obstacles)
-        self.cs, self.rs = circles_of(obstacles)  # the numpy references' cylinders
-        self.ov, self.onv, self.orad = obstacle_arrays(obstacles)
+        self.cs, self.rs = C.circles_of(obstacles)  # the numpy references' cylinders
+        self.ov, self.onv, self.orad = C.obstacle_arrays(obstacles)
         q = np.array([m.q for m in self.members])
         self.q = q
         self.qmin, self.qmax = float(min(q.min(), 0.0)), float(max(q.max(), 0.0))
@@ -625,8 +510,8 @@ class FormationPlanner:
         return np.concatenate([dur[:, :N], np.repeat(dur[:, N:] / L, L, axis=1)], 1)
 
     def sigma_of(self, pos: np.ndarray, th: np.ndarray) -> np.ndarray:
-        """Shape scale at leader states pos (..., 3), th (...) (:func:`shape_scale` with this
-        planner's values; compiled, true polygon distances)."""
+        """Shape scale at leader states pos (..., 3), th (...) (``constraints.shape_scale``
+        with this planner's values; compiled, true polygon distances)."""
         th = np.asarray(th, float)
         P = np.ascontiguousarray(np.asarray(pos, float).reshape(-1, pos.shape[-1]))
         out = K.sigma_batch(P, th.reshape(-1), self.qmin, self.qmax, self.ov, self.onv,
@@ -653,12 +538,13 @@ class FormationPlanner:
 
     def leader_cost(self, X: np.ndarray, x0: np.ndarray, ro: Rollout | None = None) -> np.ndarray:
         """Eq. (11) (+ the shape term) for a batch of optimisation vectors X (B, D) — the numpy
-        reference of ``_formation_kernels.leader_eval`` (cylinders; see :func:`circles_of`)."""
+        reference of ``_formation_kernels.leader_eval`` (cylinders; see
+        ``constraints.circles_of``)."""
         ro = self._leader_rollout(X, x0) if ro is None else ro
-        sg = shape_scale(
+        sg = C.shape_scale(
             ro.pos, ro.th, self.qmin, self.qmax, self.cs, self.rs, self.c_req, self.sigma_min
         )
-        d = hull_clearance(ro.pos, ro.th, sg * self.qmin, sg * self.qmax, self.cs, self.rs)
+        d = C.hull_clearance(ro.pos, ro.th, sg * self.qmin, sg * self.qmax, self.cs, self.rs)
         obst = penalty_11(d, self.prm.r_hull_m).sum(axis=(1, 2))
         shape = self.prm.gamma * ((1 - sg) * self._sample_weights(X)).sum(1)
         return obst + shape + self.prm.alpha * X[:, 3 * self.S :].sum(1)
@@ -676,10 +562,10 @@ class FormationPlanner:
         ro = self._leader_rollout(X, x0) if ro is None else ro
         fin = ro.pos[:, -1, :2]
         g_t = r_target**2 - ((fin - target[:2]) ** 2).sum(1)
-        sg = shape_scale(
+        sg = C.shape_scale(
             ro.pos, ro.th, self.qmin, self.qmax, self.cs, self.rs, self.c_req, self.sigma_min
         )
-        d = hull_clearance(ro.pos, ro.th, sg * self.qmin, sg * self.qmax, self.cs, self.rs)
+        d = C.hull_clearance(ro.pos, ro.th, sg * self.qmin, sg * self.qmax, self.cs, self.rs)
         g_h = (d.min(axis=1) - self.c_req + 0.05) if d.size else np.zeros((len(X), 0))
         return np.concatenate([g_t[:, None], g_h], 1)
 
@@ -908,7 +794,7 @@ class FormationPlanner:
         c = np.zeros(B)
         gs = []
         if len(self.rs):
-            d = point_clearance(pos, self.cs, self.rs)  # (B, n, N, n_o)
+            d = C.point_clearance(pos, self.cs, self.rs)  # (B, n, N, n_o)
             c = c + penalty_12(d, p.r_s_m, p.r_a_m).sum(axis=(1, 2, 3))
             gs.append((d.min(axis=2) - p.r_a_m).reshape(B, -1))
         prs, pra = self._pair_radii()
@@ -1016,7 +902,7 @@ def smooth_sigma(
     s: np.ndarray, sig: np.ndarray, s_prev: float, sig_prev: float, rate_per_m: float
 ) -> np.ndarray:
     """Shape scale along the planned leader samples (arc lengths s (K,) [m], raw scales sig
-    (K,) from :func:`shape_scale`) limited to change by at most rate_per_m per metre of path:
+    (K,) from ``constraints.shape_scale``) limited to change by at most rate_per_m per metre of path:
     the members start to close up before a passage and open out after it (a running minimum
     backwards and forwards, from the last flown value sig_prev at s_prev).  Never above the
     raw scale, so the hull clearance still holds."""
@@ -1446,7 +1332,7 @@ def plot_formation(
         else:
             from shapely.geometry import Polygon as ShPolygon
 
-            v = _convex_ccw(np.asarray(ob.vertices, float))
+            v = C.convex_ccw(np.asarray(ob.vertices, float))
             ax.add_patch(PolygonPatch(v[:, ::-1], closed=True, fc="tab:green", ec="darkgreen",
                                       alpha=0.6))  # fmt: skip
             ring = np.asarray(ShPolygon(v).buffer(r_a, quad_segs=16).exterior.coords)

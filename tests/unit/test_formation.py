@@ -66,12 +66,12 @@ def test_hull_projection_hand_worked():
     th = np.array([0.0])
     cs = np.array([[0.0, 2.0], [3.0, 0.0], [0.0, -0.5]])
     rs = np.array([0.5, 1.0, 0.2])
-    d = fm.hull_clearance(pos, th, -1.0, 0.5, cs, rs)[0]
+    d = C.hull_clearance(pos, th, -1.0, 0.5, cs, rs)[0]
     # east obstacle: 2.0 - 0.5 (segment end) - 0.5 radius = 1.0; ahead: 3 - 1 = 2;
     # on the segment: -0.2 (inside the hull)
     np.testing.assert_allclose(d, [1.0, 2.0, -0.2], atol=1e-12)
     # heading east: the segment is now north-south; obstacle at (0, 2) is 2 m ahead
-    d = fm.hull_clearance(pos, np.array([math.pi / 2]), -1.0, 0.5, cs, rs)[0]
+    d = C.hull_clearance(pos, np.array([math.pi / 2]), -1.0, 0.5, cs, rs)[0]
     assert d[0] == pytest.approx(2.0 - 0.5)
 
 
@@ -132,16 +132,16 @@ def test_shape_scale_hand_worked():
     # 2 m east: the hull's right end may reach 2 - 0.5 - c_req(0.5) = 1.0 -> sigma = 1/1.2
     cs, rs = np.array([[0.0, 2.0]]), np.array([0.5])
     pos, th = np.array([[0.0, 0.0, -1.0]]), np.array([0.0])
-    s = fm.shape_scale(pos, th, -1.2, 1.2, cs, rs, 0.5, 0.5)
+    s = C.shape_scale(pos, th, -1.2, 1.2, cs, rs, 0.5, 0.5)
     assert s[0] == pytest.approx(1.0 / 1.2)
     # 1.5 m ahead of the leader and 1 m east: e = 1.5 >= r + c_req -> no compression
-    s = fm.shape_scale(pos, th, -1.2, 1.2, np.array([[1.5, 1.0]]), rs, 0.5, 0.5)
+    s = C.shape_scale(pos, th, -1.2, 1.2, np.array([[1.5, 1.0]]), rs, 0.5, 0.5)
     assert s[0] == 1.0
     # obstacle covering the leader's own line point -> sigma_min
-    s = fm.shape_scale(pos, th, -1.2, 1.2, np.array([[0.3, 0.2]]), rs, 0.5, 0.6)
+    s = C.shape_scale(pos, th, -1.2, 1.2, np.array([[0.3, 0.2]]), rs, 0.5, 0.6)
     assert s[0] == 0.6
     # the compressed hull keeps exactly c_req
-    d = fm.hull_clearance(pos, th, -1.2 / 1.2, 1.2 / 1.2, cs, rs)
+    d = C.hull_clearance(pos, th, -1.2 / 1.2, 1.2 / 1.2, cs, rs)
     assert d[0, 0] == pytest.approx(0.5)
 
 
@@ -344,7 +344,7 @@ def _one(vertices, radius=0.0):
         if radius
         else [C.PolygonObstacle(np.asarray(vertices, float))]
     )
-    return fm.obstacle_arrays(obs)
+    return C.obstacle_arrays(obs)
 
 
 def test_polygon_distances_against_shapely():
@@ -400,8 +400,8 @@ def test_polygon_hand_worked():
     s = K.sigma_at(0.5, -1.5, 0.0, -1.2, 1.2, ov, onv, orad, 0.5, 0.5)
     assert s == pytest.approx(1.0 / 1.2)
     # its enclosing circle (centre (0.5, 0.5), radius 0.707) would give (2 - 1.207) / 1.2
-    cs, rs = fm.circles_of([C.PolygonObstacle(np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]]))])
-    s_c = fm.shape_scale(np.array([[0.5, -1.5, 0]]), np.array([0.0]), -1.2, 1.2, cs, rs, 0.5, 0.5)
+    cs, rs = C.circles_of([C.PolygonObstacle(np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]]))])
+    s_c = C.shape_scale(np.array([[0.5, -1.5, 0]]), np.array([0.0]), -1.2, 1.2, cs, rs, 0.5, 0.5)
     assert s_c[0] == pytest.approx(max(0.5, (2 - 0.5 - math.sqrt(0.5)) / 1.2))
 
 
