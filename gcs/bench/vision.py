@@ -151,9 +151,9 @@ class _Aruco:
             cv2.aruco.CORNER_REFINE_SUBPIX if refine else cv2.aruco.CORNER_REFINE_NONE
         )
         det = cv2.aruco.ArucoDetector(self.dictionary, params)
-        t0 = time.perf_counter()
+        t0 = time.process_time_ns()
         corners, ids, _ = det.detectMarkers(img)
-        ms = (time.perf_counter() - t0) * 1e3
+        ms = (time.process_time_ns() - t0) * 1e-6
         out = []
         if ids is not None:
             h = self.side / 2
@@ -169,6 +169,14 @@ class _Aruco:
                 if ok:
                     out.append((int(i), tv.ravel()))
         return ms, out
+
+
+def cpu_detect(det, img):
+    """``det.detect(img)`` and its process CPU time [ms] (the machine is shared: wall time
+    would count the other processes)."""
+    t0 = time.process_time_ns()
+    d = det.detect(img)
+    return d, (time.process_time_ns() - t0) * 1e-6
 
 
 def _random_pose(rng, cam, dmin, dmax, tilt_deg=35.0, margin_px=12):
@@ -270,8 +278,8 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
         warm(det, frames[0][0])
         tally = _Tally()
         for img, t, pid in frames:
-            d = det.detect(img)
-            tally.times.append(det.last_elapsed_ms)
+            d, ms = cpu_detect(det, img)
+            tally.times.append(ms)
             if d:
                 tally.hit(d[0].position_m, t, d[0].pattern_id, pid)
         results.append(tally.stats("tracked", "ring", res, nf))
@@ -303,8 +311,8 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
                 if k == 0:
                     warm(det, img)
                 det.reset()
-                d = det.detect(img)
-                tally.times.append(det.last_elapsed_ms)
+                d, ms = cpu_detect(det, img)
+                tally.times.append(ms)
                 if with_pattern:
                     if d:
                         tally.hit(d[0].position_m, t)
@@ -348,8 +356,8 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
                 pats = [PatternPose(geo, None, R, t)] if with_pattern else []
                 img = render(cam, pats, ro, rng=srng)
                 thrs.add(det.search_threshold)
-                d = det.detect(img)
-                tally.times.append(det.last_elapsed_ms)
+                d, ms = cpu_detect(det, img)
+                tally.times.append(ms)
                 hit = False
                 for x in d:
                     e = float(np.linalg.norm(np.array(x.position_m) - t))
@@ -379,8 +387,8 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
                 imgs.append((render(cam, pats, opts, rng=rng), [p.t for p in pats]))
             warm(det, imgs[0][0])
             for img, ts in imgs:
-                d = det.detect(img)
-                tally.times.append(det.last_elapsed_ms)
+                d, ms = cpu_detect(det, img)
+                tally.times.append(ms)
                 for x in d:
                     p = np.array(x.position_m)
                     j = int(np.argmin([np.linalg.norm(p - t) for t in ts]))
@@ -408,8 +416,8 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
             )
             pats.append(PatternPose(geo, int(pid), R, t))
         img = render(cam, pats, opts, rng=rng)
-        d = det.detect(img)
-        tally.times.append(det.last_elapsed_ms)
+        d, ms = cpu_detect(det, img)
+        tally.times.append(ms)
         for x in d:
             p = np.array(x.position_m)
             j = int(np.argmin([np.linalg.norm(p - q.t) for q in pats]))
@@ -430,8 +438,8 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
                 R, t = _random_pose(rng, cam, lo, hi)
                 pid = int(rng.integers(0, 71)) if pid_mode == "id" else None
                 img = render(cam, [PatternPose(geo, pid, R, t)], opts, rng=rng)
-                d = det.detect(img)
-                tally.times.append(det.last_elapsed_ms)
+                d, ms = cpu_detect(det, img)
+                tally.times.append(ms)
                 if d:
                     tally.hit(d[0].position_m, t, d[0].pattern_id, pid)
             name = f"accuracy-{pid_mode}-{lo:g}-{hi:g}m"
@@ -560,3 +568,120 @@ def run_ids(
                 }
             )
     return out
+
+
+def occluded_scene(cam, geo, rng, distance_m: float, cover: float, level: float, kind: str):
+    """A plain pattern at ``distance_m`` (random direction, tilt <= 30 deg) with an occluder 3 cm
+    in front of it whose edge cuts the ring where a chord hides about ``cover`` of its outer
+    circle: a box (``kind`` "box", a bar or a neighbour's body) or a sphere ("sphere", a
+    propeller hub or a leg) of grey ``level``.  Returns (noise-free frame, pattern position,
+    measured hidden share of the outer edge: points at 0.97 of the outer radius whose grey the
+    occluder changes by more than 25)."""
+    import numpy as np
+
+    from gcs.sim_vehicle.render import Box, PatternPose, RenderOptions, Sphere, facing_rotation
+    from gcs.sim_vehicle.render import render as render_frame
+
+    R = facing_rotation(rng.uniform(0, 6.3), math.radians(rng.uniform(0, 30)), rng.uniform(0, 6.3))
+    px = [rng.uniform(0.3, 0.7) * cam.width, rng.uniform(0.3, 0.7) * cam.height]
+    t = cam.pixel_rays(np.array([px]))[0] * distance_m
+    r = 0.5 * geo.outer_diameter_m
+    phi = rng.uniform(0, 2 * math.pi)
+    d_in = r * math.cos(math.pi * cover)
+    dirv = R[:, 0] * math.cos(phi) + R[:, 1] * math.sin(phi)
+    toward = -0.03 * t / np.linalg.norm(t)
+    if kind == "box":
+        half = 0.15
+        occ = [Box(tuple(t + dirv * (d_in + half) + toward), (half, half, 0.005), R=R, level=level)]
+    else:
+        rad = 0.06
+        occ = [Sphere(tuple(t + dirv * (d_in + rad) + toward), rad, level)]
+    ro = RenderOptions(background=150, noise_std=0.0, blur_sigma=0.6)
+    pats = [PatternPose(geo, None, R, t)]
+    img = render_frame(cam, pats, ro, occluders=occ)
+    ref = render_frame(cam, pats, ro)
+    a = np.linspace(0, 2 * math.pi, 72, endpoint=False)
+    ring = t + 0.97 * r * (np.outer(np.cos(a), R[:, 0]) + np.outer(np.sin(a), R[:, 1]))
+    uv = np.round(cam.project(ring)).astype(int)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+    uv = uv[ok]
+    diff = np.abs(img[uv[:, 1], uv[:, 0]].astype(int) - ref[uv[:, 1], uv[:, 0]].astype(int))
+    return img, t, float(np.mean(diff > 25))
+
+
+def mahalanobis(det, truth) -> float:
+    """Position error of a detection in units of its own covariance (sqrt of e^T C^-1 e)."""
+    import numpy as np
+
+    e = np.asarray(det.position_m) - np.asarray(truth)
+    C = np.asarray(det.position_cov)
+    return float(np.sqrt(e @ np.linalg.solve(C, e)))
+
+
+def run_occlusion(n: int = 40, seed: int = 3) -> list[dict]:
+    """Occluded patterns (:func:`occluded_scene`, 1.5-3.5 m, noise 3, 640x480): per occluder kind
+    and grey (dark: merges with the ring; light: cuts into it) and hidden-share band, the share
+    found, the largest error in units of the detection's own covariance (target < 3) and the
+    median error [%]."""
+    import numpy as np
+
+    from gcs.vision.detector import RingDetector
+    from gcs.vision.pattern import PatternGeometry
+
+    cam = _bench_camera()
+    geo = PatternGeometry(0.18)
+    rng = np.random.default_rng(seed)
+    det = RingDetector(cam, geo)
+    out = []
+    for kind in ("sphere", "box"):
+        for level in (40.0, 200.0):
+            cells: dict[str, list] = {"0-10%": [], "10-20%": [], "20-30%": []}
+            for _ in range(n):
+                cover = rng.uniform(0.0, 0.3)
+                img, t, hidden = occluded_scene(
+                    cam, geo, rng, rng.uniform(1.5, 3.5), cover, level, kind
+                )
+                img = degrade(img, 0.0, 0.0, 3.0, rng)
+                det.reset()
+                d, _ms = cpu_detect(det, img)
+                band = "0-10%" if hidden < 0.1 else "10-20%" if hidden < 0.2 else "20-30%"
+                if hidden >= 0.3:
+                    continue
+                hit = d[0] if d else None
+                cells[band].append((hit, t, hidden))
+            for band, rows in cells.items():
+                found = [(h, t) for h, t, _ in rows if h is not None]
+                maha = [mahalanobis(h, t) for h, t in found]
+                err = [
+                    100 * np.linalg.norm(np.array(h.position_m) - t) / np.linalg.norm(t)
+                    for h, t in found
+                ]
+                out.append(
+                    {
+                        "occluder": kind,
+                        "level": level,
+                        "hidden": band,
+                        "frames": len(rows),
+                        "found": len(found) / max(len(rows), 1),
+                        "max_sigma": max(maha) if maha else None,
+                        "err_median_pct": float(np.median(err)) if err else None,
+                        "occluded_fraction_median": float(
+                            np.median([h.occluded_fraction for h, _ in found])
+                        )
+                        if found
+                        else None,
+                    }
+                )
+    return out
+
+
+WHYCON = {
+    "correct": "37/55 (gcs on the same frames: 48/55)",
+    "false positives on empty frames": "4",
+    "median error <= 3 m": "0.55 %",
+    "full search": "1.25 ms",
+    "tracked": "0.014-0.017 ms",
+}
+"""The original WhyCon C++ detector (-O2) on the independently rendered frames of the
+comparison that motivated the occlusion, ID and speed work (barrel distortion, tilt <= 35 deg,
+clutter; CPU medians on this machine)."""

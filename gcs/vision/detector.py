@@ -125,6 +125,8 @@ class DetectorParams:
     id_s2_floor: floor of the code fit's residual variance (normalized grey levels^2).
     outlier_sigma: outer edge points farther than this many robust sigmas from the fitted conic
         are rejected (an occluder's or merged blob's boundary).
+    recover_occluded: a black segment that fails the outer tests is searched for a ring's hole
+        (a ring merged with another dark blob; :func:`gcs.vision._kernels.segment.recover`).
     max_occluded: largest share of the outer boundary without support (hidden, merged or
         rejected) a fix is reported with; beyond it the pattern is rejected.
     occlusion_cov: the position covariance's standard deviations grow by a factor
@@ -169,6 +171,7 @@ class DetectorParams:
     id_reread: int = 4
     id_s2_floor: float = 1e-4
     outlier_sigma: float = 3.5
+    recover_occluded: bool = True
     max_occluded: float = 0.4
     occlusion_cov: float = 3.0
     extra_thresholds: int = 0
@@ -197,6 +200,7 @@ class DetectorParams:
         prm[kn.P_RATIO_TOL] = self.ratio_tol
         prm[kn.P_RETEST_TOL] = self.retest_tol
         prm[kn.P_GRAIN_CORR] = self.ratio_grain_corrected
+        prm[kn.P_RECOVER] = 1.0 if self.recover_occluded else 0.0
         return prm
 
 
@@ -266,7 +270,7 @@ class RingDetector:
         w, h = camera.width, camera.height
         self._st = np.zeros(w * h, dtype=np.uint16)
         self._q = np.zeros(2 * w * h + 8, dtype=np.int32)
-        self._cnt = np.zeros(3, dtype=np.int64)
+        self._cnt = np.zeros(4, dtype=np.int64)
         for a in (self._st, self._q):
             a.fill(0)  # touch the pages now, not during the first frame
         cap = 64 if max_patterns is None else max_patterns
@@ -304,6 +308,9 @@ class RingDetector:
         mp[kn.M_OUTLIER] = self.params.outlier_sigma
         mp[kn.M_MAX_OCC] = self.params.max_occluded
         mp[kn.M_OCC_COV] = self.params.occlusion_cov
+        mp[kn.M_RATIO2] = geo.ratio**2
+        mp[kn.M_RATIO_TOL] = self.params.ratio_tol
+        mp[kn.M_CONC] = self.params.concentricity
         mp[kn.M_CODE_MID] = geo.code_mid
         mp[kn.M_CODE_WIDTH] = geo.code_r1 - geo.code_r0
         mp[kn.M_BLURCORR] = 1.0 if self.params.blur_correction else 0.0
@@ -397,7 +404,10 @@ class RingDetector:
             attempts += 1
             if n:
                 n_meas = int(res[1])
-                break
+                if n_meas:
+                    break
+            # nothing found, or only candidates the measurement rejected (a hole whose ring
+            # the fit does not confirm): the next threshold of the search
             self._advance_search()
         if n and n_meas < 0:
             n_meas = kn.measure_all(

@@ -63,11 +63,13 @@ def edge_points(
             continue
         row = y * width
         lo = xmin
-        while buf[row + lo] != label:
+        while lo < xmax and buf[row + lo] != label:
             lo += 1
         hi = xmax
-        while buf[row + hi] != label:
+        while hi > xmin and buf[row + hi] != label:
             hi -= 1
+        if buf[row + lo] != label or hi < lo:
+            continue
         # left edge: outside at lo-2 .. inside at lo+1
         if abs(y - cy) <= 0.4 * hh:
             _spread(flat, row + lo - 4, 1, blur)
@@ -100,11 +102,13 @@ def edge_points(
         if abs(x - cx) > band * hw:
             continue
         lo = ymin
-        while buf[lo * width + x] != label:
+        while lo < ymax and buf[lo * width + x] != label:
             lo += 1
         hi = ymax
-        while buf[hi * width + x] != label:
+        while hi > ymin and buf[hi * width + x] != label:
             hi -= 1
+        if buf[lo * width + x] != label or hi < lo:
+            continue
         if abs(x - cx) <= 0.4 * hw:
             _spread(flat, (lo - 4) * width + x, width, blur)
             _spread(flat, (hi + 4) * width + x, -width, blur)

@@ -24,7 +24,8 @@ to it; the entries of a rejected segment are given back at once (its pixels stay
 pattern's pixels are ``q[S_QSTART : S_QSTART + S_SIZE]`` (black) followed by its ``S_SIZE_W``
 white inner-disc pixels.
 
-``cnt`` int64[3]: [queue length, examined segments (labels used), pixels labelled in the frame].
+``cnt`` int64[4]: [queue length, examined segments (labels used), pixels labelled in the frame,
+1 while the scan's last free slot holds a provisional recovered candidate].
 
 Pixel coordinates: (u, v) = (x, y) with the centre of the top-left pixel at (0, 0) (OpenCV).
 """
@@ -49,7 +50,8 @@ P_RATIO_TOL = 11  # relative tolerance of the inner / full-disc area ratio
 P_RHO_MAX_IN = 12  # roundness tolerance of eq. (2) (inner disc)
 P_RETEST_TOL = 13  # |thr - mid level| above which a candidate is re-tested at its mid level
 P_GRAIN_CORR = 14  # share of the pixel-grain allowance above the ratio for the corrected area
-N_PARAMS = 15
+P_RECOVER = 15  # 1: look for the hole of segments that fail the outer tests (segment.recover)
+N_PARAMS = 16
 
 # --- per-candidate output row --------------------------------------------------------------------
 S_LABEL = 0
@@ -79,7 +81,8 @@ S_IXMIN = 23  # bounding box of the inner white segment
 S_IXMAX = 24
 S_IYMIN = 25
 S_IYMAX = 26
-N_STATS = 27
+S_RECOV = 27  # 1: recovered from its hole (the ring merged with another dark blob)
+N_STATS = 28
 
 # --- rejection reasons (for tests and debugging; kept in a small counter array) ----------------
 R_SMALL, R_BORDER, R_ROUND_OUT, R_BLACK_FRAC, R_ELLIPSE, R_NO_HOLE = 0, 1, 2, 3, 4, 5
@@ -193,7 +196,10 @@ M_TRACK_MARGIN = 16  # tracking window margin, fraction of the box size (+ 4 px)
 M_OUTLIER = 17  # edge points beyond this many robust sigmas of the conic are outliers
 M_MAX_OCC = 18  # largest occluded share of the outer boundary a fix is reported with
 M_OCC_COV = 19  # covariance inflation per occluded share: cov *= 1 + M_OCC_COV * occ / (1 - occ)
-N_MPARAMS = 20
+M_RATIO2 = 20  # (d_i / d_o)^2 (recovered candidates' area-ratio check)
+M_RATIO_TOL = 21  # its relative tolerance
+M_CONC = 22  # concentricity tolerance, fraction of the mean outer semi-axis
+N_MPARAMS = 23
 # measure() output vector
 O_POS, O_NRM, O_ALT, O_AMB, O_RES, O_OK, O_IDSTAT, O_WORD, O_MARGIN, O_PHASE, O_NPTS = (
     0,

@@ -33,6 +33,7 @@ from gcs.vision._kernels.layout import (
     M_CODE2,
     M_CODE_MID,
     M_CODE_WIDTH,
+    M_CONC,
     M_ID_CONTRAST,
     M_ITER,
     M_MAX_OCC,
@@ -42,6 +43,8 @@ from gcs.vision._kernels.layout import (
     M_QXI,
     M_R_IN,
     M_R_OUT,
+    M_RATIO2,
+    M_RATIO_TOL,
     M_READ,
     M_S2_FLOOR,
     M_TRACK_MARGIN,
@@ -76,6 +79,7 @@ from gcs.vision._kernels.layout import (
     S_IYMIN,
     S_LABEL,
     S_QSTART,
+    S_RECOV,
     S_RHO,
     S_SIZE,
     S_SIZE_W,
@@ -104,6 +108,80 @@ N_BINS = 24
 
 
 @njit(cache=True)
+def conic_axes(Q):
+    """Semi-axes (major, minor) of the ellipse x^T Q x = 0 in its coordinates' units (NaN when
+    it is not an ellipse)."""
+    a = Q[0, 0]
+    b = Q[0, 1]
+    c = Q[1, 1]
+    u, v = conic_centre(Q)
+    f = Q[0, 2] * u + Q[1, 2] * v + Q[2, 2]
+    tr = 0.5 * (a + c)
+    dd = math.sqrt(max(0.0, 0.25 * (a - c) ** 2 + b * b))
+    lb = tr + dd
+    ls = tr - dd
+    if a * c - b * b <= 0.0 or not (-f / ls > 0.0 and -f / lb > 0.0):
+        return math.nan, math.nan
+    return math.sqrt(-f / ls), math.sqrt(-f / lb)
+
+
+@njit(cache=True)
+def recovered_ok(flat, width, height, edge, n_in, row, mp, black, white):
+    """The checks of a candidate recovered from its hole (``S_RECOV``), on the inlier edge points
+    ``edge[0:n_in]`` [px]: the ellipse through them is concentric with the hole (within
+    ``mp[M_CONC]`` of its mean semi-axis), holds it in the pattern's area ratio (d_i/d_o)^2
+    within -``mp[M_RATIO_TOL]`` .. +``mp[M_RATIO_TOL]`` / 2 (the tests of an unoccluded ring),
+    has the hole's aspect ratio, and the ring's black margins (0.52 and 0.89 of that ellipse, never printed white by a code)
+    are darker than the mid level at no less than 1 - ``mp[M_MAX_OCC]`` of 48 angles each."""
+    Qp = fit_conic(edge, n_in, 1)
+    a, b = conic_axes(Qp)
+    if not b > 0.0:
+        return False
+    u, v = conic_centre(Qp)
+    if math.hypot(u - row[S_ICX], v - row[S_ICY]) > mp[M_CONC] * 0.5 * (a + b):
+        return False
+    rel = row[S_SIZE_W] / (math.pi * a * b) / mp[M_RATIO2] - 1.0
+    if not -mp[M_RATIO_TOL] <= rel <= 0.5 * mp[M_RATIO_TOL]:
+        return False
+    # the images of two concentric circles are nearly similar ellipses: the same aspect ratio
+    # (the hole's, from its moments) within 0.15 + 1.5 / sqrt(its pixels) in log
+    if abs(math.log(a / b) - math.log(row[S_E0] / row[S_E1])) > 0.15 + 1.5 / math.sqrt(
+        row[S_SIZE_W]
+    ):
+        return False
+    # major axis direction of Qp: eigenvector of its 2x2 part with the smaller eigenvalue
+    th = 0.5 * math.atan2(2.0 * Qp[0, 1], Qp[0, 0] - Qp[1, 1]) + 0.5 * math.pi
+    ca = math.cos(th)
+    sa = math.sin(th)
+    mid = 0.5 * (black + white)
+    need = (1.0 - mp[M_MAX_OCC]) * 48
+    for s in (0.52, 0.89):
+        dark = 0
+        for k in range(48):
+            phi = 2.0 * math.pi * k / 48
+            x = s * a * math.cos(phi)
+            y = s * b * math.sin(phi)
+            px = u + ca * x - sa * y
+            py = v + sa * x + ca * y
+            g = _grey(flat, width, height, px, py)
+            if 0.0 <= g < mid:
+                dark += 1
+        if dark < need:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _grey(flat, width, height, u, v):
+    """Grey level of the pixel nearest to (u, v), -1 outside the image."""
+    x = int(u + 0.5)
+    y = int(v + 0.5)
+    if x < 0 or y < 0 or x >= width or y >= height:
+        return -1.0
+    return float(flat[y * width + x])
+
+
+@njit(cache=True)
 def sampson_px(Q, pts, n, fpx, res):
     """Sampson distance of ``pts[0:n]`` (normalized coordinates) to the conic Q, times ``fpx``
     (pixels per normalized unit), into ``res``."""
@@ -124,9 +202,10 @@ def robust_outer_fit(edge, edge_norm, n, row, iters, k_out, fpx, keep):
 
     Points far from the segment's moment ellipse (eqs. 3-4: |Mahalanobis radius - 1| > 0.3) are
     dropped first: on a ring merged with another dark blob they lie on the blob.  Then a conic
-    is fitted (:func:`gcs.vision._kernels.conic.fit_conic`) and points farther than ``k_out``
-    robust sigmas (1.4826 MAD of the Sampson distances in pixels, at least 0.3 px) are rejected
-    and the conic refitted, until none is rejected (at most 3 rounds).  ``keep`` (n,) receives 1
+    is fitted (:func:`gcs.vision._kernels.conic.fit_conic`); if a point is more than 1 px off
+    it, the inliers of a random sample consensus (:func:`ransac_inliers`) replace the points.
+    Then points farther than ``k_out`` robust sigmas (1.4826 MAD of the Sampson distances in
+    pixels, at least 0.3 px) are rejected and the conic refitted, until none is rejected.  ``keep`` (n,) receives 1
     for an inlier.  Returns (Q, inliers, robust sigma [px])."""
     cx = row[S_CX]
     cy = row[S_CY]
@@ -151,7 +230,7 @@ def robust_outer_fit(edge, edge_norm, n, row, iters, k_out, fpx, keep):
     res = np.empty(n)
     Q = np.zeros((3, 3))
     sig = 0.0
-    for _round in range(4):
+    for rnd in range(5):
         m = 0
         for k in range(n):
             if keep[k]:
@@ -169,10 +248,17 @@ def robust_outer_fit(edge, edge_norm, n, row, iters, k_out, fpx, keep):
         sampson_px(Q, edge_norm, n, fpx, res)
         r_in = np.empty(m)
         j = 0
+        worst = 0.0
         for k in range(n):
             if keep[k]:
                 r_in[j] = res[k]
+                worst = max(worst, res[k])
                 j += 1
+        if rnd == 0 and worst > 1.0:
+            # a least-squares fit pulled by a long run of wrong points (an occluder's edge
+            # along the ring) hides them among the residuals: restart from the consensus
+            ransac_inliers(edge_norm, n, keep, fpx, 0.6, res)
+            continue
         sig = 1.4826 * np.median(r_in)
         lim = max(k_out * sig, 0.3)
         changed = False
@@ -182,7 +268,55 @@ def robust_outer_fit(edge, edge_norm, n, row, iters, k_out, fpx, keep):
                 changed = True
         if not changed:
             break
+    m = 0
+    for k in range(n):
+        if keep[k]:
+            m += 1
     return Q, m, sig
+
+
+@njit(cache=True)
+def ransac_inliers(edge_norm, n, keep, fpx, tol_px, res):
+    """Random sample consensus for an ellipse among the points with ``keep`` = 1: 96 conics
+    through 5 points each (a fixed pseudo-random sequence, so the result depends only on the
+    points), the one with the most points within ``tol_px`` wins; ``keep`` is set to its
+    inliers.  ``res`` (n,): scratch."""
+    idx = np.empty(n, np.int64)
+    m = 0
+    for k in range(n):
+        if keep[k]:
+            idx[m] = k
+            m += 1
+    if m < 8:
+        return
+    sample = np.empty((5, 2))
+    best = -1
+    best_keep = np.zeros(n, np.int64)
+    state = np.uint64(0x9E3779B97F4A7C15)
+    for _it in range(96):
+        for s in range(5):
+            state = state * np.uint64(6364136223846793005) + np.uint64(1442695040888963407)
+            j = idx[int((state >> np.uint64(33)) % np.uint64(m))]
+            sample[s, 0] = edge_norm[j, 0]
+            sample[s, 1] = edge_norm[j, 1]
+        Qs = fit_conic(sample, 5, 0)
+        if Qs[0, 0] * Qs[1, 1] - Qs[0, 1] * Qs[0, 1] <= 0.0:
+            continue  # not an ellipse
+        sampson_px(Qs, edge_norm, n, fpx, res)
+        cnt = 0
+        for k in range(m):
+            if res[idx[k]] <= tol_px:
+                cnt += 1
+        if cnt > best:
+            best = cnt
+            for k in range(n):
+                best_keep[k] = 0
+            for k in range(m):
+                if res[idx[k]] <= tol_px:
+                    best_keep[idx[k]] = 1
+    if best >= 8:
+        for k in range(n):
+            keep[k] = best_keep[k]
 
 
 @njit(cache=True)
@@ -317,6 +451,10 @@ def measure(flat, st, q, width, height, row, K, dist, mp, edge, edge_norm, out, 
     compact_points(edge, edge_norm, keep, n)
     out[O_OCC] = occ
     if occ > mp[M_MAX_OCC]:
+        return False
+    if row[S_RECOV] != 0.0 and not recovered_ok(
+        flat, width, height, edge, n_in, row, mp, black_lo, white_c
+    ):
         return False
     ic = np.empty((1, 2))
     icp = np.empty((1, 2))

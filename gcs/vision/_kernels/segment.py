@@ -24,6 +24,7 @@ from gcs.vision._kernels.layout import (
     P_MIN_SIZE,
     P_RATIO2,
     P_RATIO_TOL,
+    P_RECOVER,
     P_RETEST_TOL,
     P_RHO_MAX,
     P_RHO_MAX_IN,
@@ -61,6 +62,7 @@ from gcs.vision._kernels.layout import (
     S_IYMIN,
     S_LABEL,
     S_QSTART,
+    S_RECOV,
     S_RHO,
     S_SIZE,
     S_SIZE_W,
@@ -406,6 +408,7 @@ def _examine(flat, st, width, height, q, cnt, qstart, thr, prm, out_row, reasons
     out_row[S_IXMAX] = wxmax
     out_row[S_IYMIN] = wymin
     out_row[S_IYMAX] = wymax
+    out_row[S_RECOV] = 0.0
     return True
 
 
@@ -614,7 +617,7 @@ def confirm(flat, width, height, q, row, thr, prm, reasons):
     dy = darkest // width
     seed = (dy - y0) * ww + (darkest - dy * width - x0)
     sq = np.empty(2 * ww * wh + 8, np.int32)
-    scnt = np.zeros(3, np.int64)
+    scnt = np.zeros(4, np.int64)
     tail = _fill_black(sst, ww, sq, 0, seed, mid, JUNK)
     scnt[0] = tail
     if tail < prm[P_MIN_SIZE]:
@@ -635,6 +638,159 @@ def confirm(flat, width, height, q, row, thr, prm, reasons):
     if not _corrected_ratio_ok(sflat, ww, sq, srow, prm):
         reasons[R_RETEST] += 1
         return False
+    return True
+
+
+@njit(cache=True)
+def recover(flat, st, width, height, q, cnt, qstart, thr, prm, out_row, reasons):
+    """A black segment that failed the outer tests of :func:`_examine` (roundness, black
+    fraction, eq. 5) may be a ring merged with another dark blob (an occluder touching or
+    covering part of it): look for its hole.  On five rows through the middle half of the
+    segment's box, white pixels not yet labelled that follow the segment's pixels start a
+    flood fill confined to the box (:func:`_fill_white`); the first closed one that passes the
+    inner-disc tests (minimum size, eq. 2, eq. 5 on the disc) is the ring's inner disc.  The
+    outer ellipse is predicted from it (its moments scaled by d_o / d_i), the row's statistics
+    are filled as :func:`_examine` would with that ellipse's box (grown by 15 % + 2 px, within
+    the segment's box), and ``S_RECOV`` = 1, unless the ring's black margins on that ellipse
+    (0.52 and 0.89 of it) are dark at fewer than 60 % of 48 angles each.  The fix then comes from the outer edge arcs
+    that the occluder left visible (robust fit, :func:`gcs.vision._kernels.pipeline.measure`),
+    which also rejects the candidate when too little of the edge is visible or the inner disc
+    contradicts it.  Returns True if a hole was found."""
+    label = black_code(cnt[1])
+    tail = cnt[0]
+    size = tail - qstart
+    imin = q[qstart]
+    imax = imin
+    xmin = width
+    xmax = -1
+    for k in range(qstart, tail):
+        i = q[k]
+        imin = min(imin, i)
+        imax = max(imax, i)
+        x = i % width
+        xmin = min(xmin, x)
+        xmax = max(xmax, x)
+    ymin = imin // width
+    ymax = imax // width
+    border = int(prm[P_BORDER])
+    if ymax - ymin < 8 or xmax - xmin < 8:
+        return False
+    found = False
+    ws = 0
+    for r in range(5):
+        y = ymin + (ymax - ymin) // 4 + r * (ymax - ymin) // 8
+        row = y * width
+        black = False
+        for x in range(xmin, xmax + 1):
+            v = st[row + x]
+            if v == JUNK:
+                black = True
+                continue
+            if not (black and thr <= v < LABEL_BASE):
+                continue
+            cnt[0] = tail
+            (ws, wxmin, wxmax, wymin, wymax, wu, wv, wuu, wuv, wvv, wg) = _fill_white(
+                st, width, q, cnt, row + x, thr, label + 1, xmin, xmax, ymin, ymax, size
+            )
+            black = False
+            if ws < prm[P_MIN_INNER]:
+                continue
+            rho_in = math.pi / (4.0 * ws) * (wxmax - wxmin + 1) * (wymax - wymin + 1) - 1.0
+            if abs(rho_in) > prm[P_RHO_MAX_IN]:
+                continue
+            icx = wu / ws
+            icy = wv / ws
+            ixx = wuu / ws - icx * icx
+            ixy = wuv / ws - icx * icy
+            iyy = wvv / ws - icy * icy
+            itr = 0.5 * (ixx + iyy)
+            idd = math.sqrt(max(0.0, 0.25 * (ixx - iyy) ** 2 + ixy * ixy))
+            if itr - idd <= 0.0:
+                continue
+            ixi = math.pi * 4.0 * math.sqrt((itr + idd) * (itr - idd)) / ws - 1.0
+            if abs(ixi) > prm[P_XI_INNER]:
+                continue
+            found = True
+            break
+        if found:
+            break
+    if not found:
+        cnt[0] = tail
+        return False
+    s2 = 1.0 / prm[P_RATIO2]  # (d_o / d_i)^2
+    cxx = ixx * s2
+    cxy = ixy * s2
+    cyy = iyy * s2
+    e0 = 2.0 * math.sqrt((itr + idd) * s2)
+    e1 = 2.0 * math.sqrt((itr - idd) * s2)
+    hx = 1.15 * math.sqrt(4.0 * cxx) + 2.0
+    hy = 1.15 * math.sqrt(4.0 * cyy) + 2.0
+    bx0 = max(xmin, int(icx - hx))
+    bx1 = min(xmax, int(icx + hx) + 1)
+    by0 = max(ymin, int(icy - hy))
+    by1 = min(ymax, int(icy + hy) + 1)
+    if bx0 < border or by0 < border or bx1 >= width - border or by1 >= height - border:
+        cnt[0] = tail
+        reasons[R_BORDER] += 1
+        return False
+    sg = 0
+    for k in range(qstart, tail):
+        sg += flat[q[k]]
+    bmean = sg / size
+    wmean = wg / ws
+    if wmean - bmean < prm[P_MIN_CONTRAST]:
+        cnt[0] = tail
+        reasons[R_CONTRAST] += 1
+        return False
+    # the ring's black margins (0.52 and 0.89 of the predicted outer ellipse, never printed
+    # white by a code) must be dark at 60 % of 48 angles each, or the hole is not a ring's
+    th = 0.5 * math.atan2(2.0 * ixy, ixx - iyy)
+    ca = math.cos(th)
+    sa = math.sin(th)
+    mid = 0.5 * (bmean + wmean)
+    for s in (0.52, 0.89):
+        dark = 0
+        for k in range(48):
+            phi = 2.0 * math.pi * k / 48
+            x = s * e0 * math.cos(phi)
+            y = s * e1 * math.sin(phi)
+            px = int(icx + ca * x - sa * y + 0.5)
+            py = int(icy + sa * x + ca * y + 0.5)
+            if 0 <= px < width and 0 <= py < height and flat[py * width + px] < mid:
+                dark += 1
+        if dark < 29:
+            cnt[0] = tail
+            return False
+    for k in range(qstart, tail):
+        st[q[k]] = label
+    out_row[S_LABEL] = label
+    out_row[S_SIZE] = size
+    out_row[S_SIZE_W] = ws
+    out_row[S_AREA] = math.pi * e0 * e1
+    out_row[S_CX] = icx
+    out_row[S_CY] = icy
+    out_row[S_CXX] = cxx
+    out_row[S_CXY] = cxy
+    out_row[S_CYY] = cyy
+    out_row[S_ICX] = icx
+    out_row[S_ICY] = icy
+    out_row[S_BMEAN] = bmean
+    out_row[S_WMEAN] = wmean
+    out_row[S_XMIN] = bx0
+    out_row[S_XMAX] = bx1
+    out_row[S_YMIN] = by0
+    out_row[S_YMAX] = by1
+    out_row[S_RHO] = 0.0
+    out_row[S_XI] = 0.0
+    out_row[S_E0] = e0
+    out_row[S_E1] = e1
+    out_row[S_THR] = thr
+    out_row[S_QSTART] = qstart
+    out_row[S_IXMIN] = wxmin
+    out_row[S_IXMAX] = wxmax
+    out_row[S_IYMIN] = wymin
+    out_row[S_IYMAX] = wymax
+    out_row[S_RECOV] = 1.0
     return True
 
 
@@ -684,12 +840,26 @@ def _scan_row(
                 ok = False
             else:
                 cnt[1] += 1
+                outer = reasons[R_ROUND_OUT] + reasons[R_BLACK_FRAC] + reasons[R_ELLIPSE]
                 ok = _examine(
                     flat, st, width, height, q, cnt, qstart, thr, prm, out[found], reasons, rlo, rhi
                 )
+                recovered = False
+                if (
+                    not ok
+                    and check
+                    and prm[P_RECOVER] != 0.0
+                    and reasons[R_ROUND_OUT] + reasons[R_BLACK_FRAC] + reasons[R_ELLIPSE] > outer
+                    and tail - qstart >= 2 * min_size
+                ):
+                    ok = recover(
+                        flat, st, width, height, q, cnt, qstart, thr, prm, out[found], reasons
+                    )
+                    recovered = ok
                 if (
                     ok
                     and check
+                    and not recovered
                     and not confirm(flat, width, height, q, out[found], thr, prm, reasons)
                 ):
                     ok = False
@@ -701,7 +871,13 @@ def _scan_row(
                         st[q[k]] = JUNK
                     cnt[1] -= 1
             cnt[2] += cnt[0] - qstart
-            if ok:
+            if ok and recovered and found + 1 >= max_found:
+                # a candidate recovered from its hole in the last free slot is provisional (the
+                # fit may still reject it): the scan goes on, and a plain candidate found
+                # later takes the slot (cnt[3] = 1 while it holds the provisional one)
+                cnt[3] = 1
+            elif ok:
+                cnt[3] = 0
                 found += 1
                 if found >= max_found:
                     return found
@@ -725,13 +901,16 @@ def scan(
     in runs at least as long as the ring is wide along the row, so one of its pixels is on the
     lattice when that is at least ``cstep``; the fill then takes in the whole ring whatever rows
     it covers, and segments that meet no lattice pixel are never classified at all.
-    ``check``: candidates must pass :func:`confirm` (False only for a tracked pattern's window:
-    it passed when it was first found, and tracking follows it at its own mid level).
+    ``check``: candidates must pass :func:`confirm`, and segments that fail the outer tests are
+    searched for a ring's hole (:func:`recover`); False only for a tracked pattern's window (it
+    passed when it was first found, tracking follows it at its own mid level, and a ring cut by
+    the window's rim is left to the full search).
     Stops after ``max_found`` patterns; returns how many were found (their statistics in
     ``out[0:found]``).  Found patterns stay labelled, so a later scan in the same frame skips them.
     """
     if max_found <= 0:
         return 0
+    cnt[3] = 0
     height = st.size // width
     step = max(1, step)
     cstep = max(1, cstep)
@@ -776,4 +955,7 @@ def scan(
         )
         if found >= max_found:
             break
+    if cnt[3] and found < max_found:
+        found += 1  # the provisional recovered candidate (see _scan_row)
+    cnt[3] = 0
     return found
