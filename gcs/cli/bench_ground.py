@@ -8,7 +8,10 @@
 * commands: ``--all`` arm to 20 vehicles — spread of the first copies' send times and of the
   COMMAND_ACK arrival times (target: within 100 ms of each other);
 * ``--peers``: instead, spoofed source ports and hostile datagrams against one vehicle
-  (:mod:`gcs.bench.peers`: real-time factor, arm acknowledgement, memory, idle CPU).
+  (:mod:`gcs.bench.peers`: real-time factor, arm acknowledgement, memory, idle CPU);
+* ``--third-party``: instead, the parameters of all vehicles fetched by the ground station,
+  MAVSDK and MAVProxy (:mod:`gcs.bench.third_party_params`: time each, values equal to the
+  ground's; MAVProxy skipped with the reason where its own venv cannot be built).
 
 ``--json`` prints one object per case.  Ports: free ones on 127.0.0.1 (not 14540/14550).
 """
@@ -32,7 +35,8 @@ from gcs.experiments.launch import free_port
 def register(app: typer.Typer) -> None:
     app.command(
         "ground",
-        help="Ground station: status of 20, params of 10, --all spread (--peers: spoofed senders).",
+        help="Ground station: status of 20, params of 10, --all spread (--peers: spoofed senders; "
+        "--third-party: parameter fetch by MAVSDK and MAVProxy).",
     )(bench_ground)
 
 
@@ -142,23 +146,34 @@ def bench_ground(
     ),
     spoofed_ports: int = typer.Option(3000, "--spoofed-ports", min=1, help="With --peers."),
     hostile: int = typer.Option(1_000_000, "--hostile", min=1, help="With --peers: datagrams."),
+    third_party: bool = typer.Option(
+        False, "--third-party", help="Parameter fetch of all vehicles: ground, MAVSDK, MAVProxy."
+    ),
+    third_party_vehicles: int = typer.Option(
+        3, "--third-party-vehicles", min=1, help="With --third-party: vehicles."
+    ),
 ) -> None:
     """Measure the ground-station targets against the simulator."""
     from gcs.bench import peers as bp
+    from gcs.bench.third_party_params import third_party_params
 
-    cases = (
-        [("spoofed peers", lambda: bp.spoofed_peers(spoofed_ports)),
-         ("hostile datagrams", lambda: bp.hostile_datagrams(hostile))]
-        if peers
-        else [("status", lambda: _status_case(vehicles)),
-              ("params", lambda: _params_case(param_vehicles, 100)),
-              ("commands", lambda: _command_case(vehicles))]
-    )  # fmt: skip
+    if third_party:
+        cases = [("third-party params", lambda: third_party_params(third_party_vehicles))]
+    else:
+        cases = (
+            [("spoofed peers", lambda: bp.spoofed_peers(spoofed_ports)),
+             ("hostile datagrams", lambda: bp.hostile_datagrams(hostile))]
+            if peers
+            else [("status", lambda: _status_case(vehicles)),
+                  ("params", lambda: _params_case(param_vehicles, 100)),
+                  ("commands", lambda: _command_case(vehicles))]
+        )  # fmt: skip
     with progress("bench ground", total=len(cases), enabled=not json_out) as step:
         rows = []
         for name, case in cases:
             step.say(name)
-            rows.append(case())
+            r = case()
+            rows.extend(r if isinstance(r, list) else [r])
             step.advance()
     if json_out:
         for r in rows:
