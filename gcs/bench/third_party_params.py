@@ -38,8 +38,7 @@ FETCH_TIMEOUT_S = 60.0
 def same_values(theirs: dict[str, float], ours: dict[str, float]) -> bool:
     """Same names, and every value equal to float32 precision (a REAL32 travels as float32)."""
     return theirs.keys() == ours.keys() and all(
-        math.isclose(float(theirs[n]), float(v), rel_tol=1e-6)
-        for n, v in ours.items()
+        math.isclose(float(theirs[n]), float(v), rel_tol=1e-6) for n, v in ours.items()
     )
 
 
