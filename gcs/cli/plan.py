@@ -52,10 +52,10 @@ def coverage(
     ),
 ) -> None:
     """PSO swarm distribution and deployment (eq. 14, Fig. 27)."""
-    from gcs.planners.runner import run_coverage
+    from gcs.experiments.planner_output import plan_coverage
 
     with progress("plan coverage", enabled=not json_out):
-        res = run_coverage(
+        res = plan_coverage(
             _load(scenario), str(plot) if plot else None, str(missions) if missions else None
         )
     if json_out:
@@ -92,10 +92,10 @@ def fss_cmd(
     ),
 ) -> None:
     """Tangible FSS vs basic FSS on the same map and start (eq. 13, Fig. 26)."""
-    from gcs.planners.runner import run_fss
+    from gcs.experiments.planner_output import plan_fss
 
     with progress("plan fss", enabled=not json_out):
-        res = run_fss(_load(scenario), str(out) if out else None)
+        res = plan_fss(_load(scenario), str(out) if out else None)
     if json_out:
         print_json(res)
         return
@@ -137,13 +137,13 @@ def formation(
     planned around by its convex hull).  ``--json``: the result with ``trajectories`` (dt_s,
     t_s, leader_m, members_m per member, members_yaw_rad, sigma); ``initial_plan_ms`` is the
     first leg's plan, ``leg_plan_ms`` the later legs' (turnarounds)."""
-    from gcs.planners.runner import run_formation
+    from gcs.experiments.planner_output import plan_formation
 
     if plot is not None and not plot.parent.is_dir():
         fail(f"--plot {plot}: folder {plot.parent} does not exist", EXIT_USAGE)
     cfg = _load(scenario)
     with progress("plan formation", enabled=not json_out):
-        res = run_formation(cfg, str(plot) if plot else None, str(missions) if missions else None)
+        res = plan_formation(cfg, str(plot) if plot else None, str(missions) if missions else None)
     if json_out:
         print_json(res)
         return

@@ -456,7 +456,8 @@ def _swarm_spec(name: str, cfg: Any, vls: list[Any], port: int, opt: SwarmFlight
 
 @dataclass
 class _FlownFss:
-    """Adapter of a flown tangible FSS for :func:`gcs.planners.fss.write_comparison`."""
+    """Adapter of a flown tangible FSS for
+    :func:`gcs.experiments.planner_output.write_comparison`."""
 
     min_per_iteration: np.ndarray
     best_per_iteration: np.ndarray
@@ -486,6 +487,7 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
     from dataclasses import replace
 
     from gcs.config import load_scenario
+    from gcs.experiments import planner_output
     from gcs.experiments.launch import read_truth
     from gcs.fields import field_sensor_setup
     from gcs.planner_params import FssScenarioParams
@@ -615,7 +617,7 @@ def fly_fss_mission(scenario: str | Path, opt: SwarmFlightOptions | None = None)
     met = flight_metrics(P, Y, limits, sensors, [], 2 * mav.radius_m)
     vis_fig = _fss_visibility(tg, P, Y, limits, sensors, t_iter0, t_iter1, pilot.moves,
                               [max(r[-n:]) for r in meas_log])  # fmt: skip
-    files = fss.write_comparison(str(run_dir), _FlownFss(res.min_per_iteration,
+    files = planner_output.write_comparison(str(run_dir), _FlownFss(res.min_per_iteration,
                                  res.best_per_iteration, P), basic)  # fmt: skip
     write_csv(run_dir / "fss_measurements.csv",
                ["sim_time_s", *[f"reported_{s}_{a}" for s in sysids for a in "ned"],

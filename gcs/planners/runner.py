@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -131,8 +130,15 @@ def basic_fss_best(cfg: Any, rng_seed: int) -> np.ndarray:
     return np.asarray(res.best_per_iteration, float)
 
 
-def run_fss(cfg: Any, out_dir: str | None = None) -> dict[str, Any]:
-    """Tangible FSS vs basic FSS on the scenario's map and start; CSV + PNG in out_dir."""
+def run_fss(cfg: Any) -> dict[str, Any]:
+    """Tangible FSS vs basic FSS on the scenario's map and start: the result dictionary."""
+    return solve_fss(cfg)[0]
+
+
+def solve_fss(cfg: Any) -> tuple[dict[str, Any], Any, Any]:
+    """:func:`run_fss`'s result (``files`` empty) with the tangible and the basic run
+    (:class:`~gcs.planners.fss.TangibleResult`, :class:`~gcs.planners.fss.FssResult`) that
+    ``gcs.experiments.planner_output`` writes as CSV and PNG."""
     from gcs.planners import fss
 
     prm: FssScenarioParams = _need(cfg, "fss")
@@ -143,11 +149,10 @@ def run_fss(cfg: Any, out_dir: str | None = None) -> dict[str, Any]:
     )
     basic = fss.basic_fss_on_field(fieldf, p0, basic_params(tp), np.random.default_rng(cfg.seed))
     plan_s = time.perf_counter() - t0
-    files = fss.write_comparison(out_dir, tang, basic) if out_dir else {}
     # compared in the same number of iterations (the tangible run may stop on stagnation)
     basic_same = float(basic.best_per_iteration[max(tang.iterations, 1) - 1])
     ratio = tang.best_f / basic_same if basic_same > 0 else float("inf")
-    return {
+    res = {
         "planner": "fss",
         "scenario": cfg.name,
         "plan_s": plan_s,
@@ -172,9 +177,10 @@ def run_fss(cfg: Any, out_dir: str | None = None) -> dict[str, Any]:
         "stops": tang.stops,
         "returns": tang.returns,
         "soft_limits_at_measurements": tang.soft_ok_at_measurements,
-        "files": files,
+        "files": {},
         "note": "flown with the MAV model (8) in a pure planning simulation, not the simulator",
     }
+    return res, tang, basic
 
 
 def basic_params(tp: Any) -> Any:
@@ -238,7 +244,15 @@ def coverage_inputs(cfg: Any) -> tuple[Any, ...]:
     return prm, cmap, cam, setup, pso
 
 
-def run_coverage(cfg: Any, plot: str | None = None, missions: str | None = None) -> dict[str, Any]:
+def run_coverage(cfg: Any) -> dict[str, Any]:
+    """The PSO coverage plan of the scenario: the result dictionary (with the missions)."""
+    return solve_coverage(cfg)[0]
+
+
+def solve_coverage(cfg: Any) -> tuple[dict[str, Any], Any, Any, Any, Any]:
+    """:func:`run_coverage`'s result (``files`` empty) with the plan, map, camera footprint
+    and swarm setup (:class:`~gcs.planners.coverage.CoveragePlan`, ``CoverageMap``,
+    ``Surveillance``, ``SwarmSetup``) that ``gcs.experiments.planner_output`` plots."""
     from gcs.planners import coverage as cv
 
     _, cmap, cam, setup, pso = coverage_inputs(cfg)
@@ -250,16 +264,7 @@ def run_coverage(cfg: Any, plot: str | None = None, missions: str | None = None)
     names = [v.name for v in cfg.resolved_vehicles]
     sysids = [v.sysid for v in cfg.resolved_vehicles]
     mission = cv.missions_json(plan, names, sysids, setup.yaw_rad, cfg.name)
-    files: dict[str, str] = {}
-    if plot:
-        files["plot"] = cv.plot_coverage(plan, cmap, cam, plot, setup.yaw_rad)
-    if missions:
-        import json
-
-        Path(missions).parent.mkdir(parents=True, exist_ok=True)
-        Path(missions).write_text(json.dumps(mission, indent=1))
-        files["missions"] = missions
-    return {
+    res = {
         "planner": "coverage",
         "scenario": cfg.name,
         "plan_s": plan.plan_s,
@@ -277,8 +282,9 @@ def run_coverage(cfg: Any, plot: str | None = None, missions: str | None = None)
         "distribution_m": plan.best_x,
         "deployment_s": float(plan.segment_times_s.sum()),
         "missions": mission,
-        "files": files,
+        "files": {},
     }
+    return res, plan, cmap, cam, setup
 
 
 def formation_inputs(cfg: Any) -> tuple[Any, ...]:
@@ -366,7 +372,17 @@ def formation_missions(
     }
 
 
-def run_formation(cfg: Any, plot: str | None = None, missions: str | None = None) -> dict[str, Any]:
+def run_formation(cfg: Any) -> dict[str, Any]:
+    """The formation flight of the scenario, planned in a receding horizon and replayed
+    through model (8): the result dictionary (with trajectories and missions)."""
+    return solve_formation(cfg)[0]
+
+
+def solve_formation(cfg: Any) -> tuple[dict[str, Any], Any, Any, Any]:
+    """:func:`run_formation`'s result (``files`` empty) with the run, the planner and the
+    scenario's formation parameters (:class:`~gcs.planners.formation.FormationRun`,
+    ``FormationPlanner``, ``FormationScenarioParams``) that ``gcs.experiments.planner_output``
+    plots."""
     from gcs.planners import formation as fm
 
     prm, planner, obstacles, limits, sensors = formation_inputs(cfg)
@@ -375,23 +391,12 @@ def run_formation(cfg: Any, plot: str | None = None, missions: str | None = None
     planned = fm.evaluate(run, planner, obstacles, limits, sensors)
     P, Y = fm.replay_through_model(run, mav_of(cfg))
     replayed = fm.evaluate(run, planner, obstacles, limits, sensors, P, Y)
-    files = {}
-    if plot:
-        files["plot"] = fm.plot_formation(
-            run, planner, prm.targets_m, prm.target_radius_m, plot, f"{cfg.name}"
-        )
     mission = formation_missions(
         run.times_s, np.transpose(run.members, (1, 0, 2)), np.transpose(run.members_yaw),
         [v.name for v in cfg.resolved_vehicles], [v.sysid for v in cfg.resolved_vehicles],
         cfg.name,
     )  # fmt: skip
-    if missions:
-        import json
-
-        Path(missions).parent.mkdir(parents=True, exist_ok=True)
-        Path(missions).write_text(json.dumps(mission, indent=1))
-        files["missions"] = missions
-    return {
+    res = {
         "planner": "formation",
         "scenario": cfg.name,
         "initial_plan_ms": run.initial_plan_ms,
@@ -424,6 +429,7 @@ def run_formation(cfg: Any, plot: str | None = None, missions: str | None = None
             "sigma": run.sigma,
         },
         "missions": mission,
-        "files": files,
+        "files": {},
         "note": "offline receding-horizon planning; members replayed through model (8)",
     }
+    return res, run, planner, prm

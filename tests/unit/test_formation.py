@@ -427,7 +427,7 @@ def test_runner_with_a_polygon_no_fly_zone(tmp_path):
     # a scenario with a polygon no-fly zone through the runner (the --json dictionary and the
     # plot): the all-pairs visibility check with polygons used to raise a broadcasting error
     from gcs.config import load_scenario
-    from gcs.planners import runner
+    from gcs.experiments import planner_output
 
     root = __import__("pathlib").Path(__file__).resolve().parents[2]
     src = (root / "hil_configs" / "scenarios" / "formation_triangle.toml").read_text()
@@ -443,7 +443,7 @@ def test_runner_with_a_polygon_no_fly_zone(tmp_path):
     assert 'kind = "polygon"' in src and "[[7.0, 0.5, -1.0]]" in src
     scen = tmp_path / "poly.toml"
     scen.write_text(src)
-    r = runner.run_formation(load_scenario(scen), str(tmp_path / "p.png"))
+    r = planner_output.plan_formation(load_scenario(scen), str(tmp_path / "p.png"))
     assert r["reached_target"] and r["obstacle_violations"] == 0 and r["collisions"] == 0
     assert r["min_clearance_m"] > 0 and r["visibility_fraction"] >= 0.98
     tr = r["trajectories"]
