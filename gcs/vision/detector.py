@@ -121,7 +121,7 @@ class DetectorParams:
     id_reread: a track whose identity is confirmed with twice ``id_llr`` reads its code only
         every ``id_reread``-th frame (tracked frames in between skip the read), so another
         pattern that takes a tracked pattern's place keeps its identity for up to that many
-        frames.
+        frames (1, the default: every frame is read).
     id_s2_floor: floor of the code fit's residual variance (normalized grey levels^2).
     outlier_sigma: outer edge points farther than this many robust sigmas from the fitted conic
         are rejected (an occluder's or merged blob's boundary).
@@ -168,7 +168,7 @@ class DetectorParams:
     min_cell_px: float = 1.5
     id_llr: float = 12.0
     id_decay: float = 0.9
-    id_reread: int = 4
+    id_reread: int = 1
     id_s2_floor: float = 1e-4
     outlier_sigma: float = 3.5
     recover_occluded: bool = True
@@ -439,7 +439,7 @@ class RingDetector:
         """Detections of the measured rows ``[0:n]`` with their identities: each measured
         pattern inherits the code evidence of its track (a row found in track j's window, or a
         row of the full search within one major semi-axis of a track's last centre that no row
-        took), decayed by ``id_decay`` and plus this frame's code log-likelihoods (each clipped
+        took; either only while the image's major semi-axis changed by less than 20 %), decayed by ``id_decay`` and plus this frame's code log-likelihoods (each clipped
         at -1.5 ``id_llr``); the identity is the word with the most evidence when it leads every
         other hypothesis (the other words, a plain ring) by ``id_llr``, and a confirmed identity
         is kept while it stays the most likely one (frames whose read fails or is skipped change
@@ -461,6 +461,11 @@ class RingDetector:
                 continue
             if k < n_tracked:
                 j = src[k]
+                if abs(math.log(max(v[kn.D_AXES], 4.0) / tpx[j, 2])) > 0.2:
+                    # not the same pattern (its image changed size by > 20 % in a frame)
+                    ids[j] = -1
+                    strong[j] = False
+                    ev_all[j] = 0.0
                 if j != m:
                     ev_all[m] = ev_all[j]
                     ids[m] = ids[j]
@@ -472,6 +477,8 @@ class RingDetector:
                         snap = (ev_all[:n_old].copy(), ids[:n_old], strong[:n_old], tpx[:n_old])
                         snap = (*snap[:3], snap[3].copy())
                     j = _gate(v[kn.D_PX], v[kn.D_PX + 1], snap[3], taken)
+                    if j >= 0 and abs(math.log(max(v[kn.D_AXES], 4.0) / snap[3][j, 2])) > 0.2:
+                        j = -1
                 if j >= 0:
                     ev_all[m] = snap[0][j]
                     ids[m] = snap[1][j]
