@@ -26,13 +26,19 @@ def vision(
     import os
 
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-    from gcs.bench.vision import NOTES, run_vision
+    from gcs.bench.vision import NOTES, WHYCON, run_ids, run_occlusion, run_vision
 
     with progress("bench vision", enabled=not json_out):
         results = run_vision(quick=quick, seed=seed)
+        occ = run_occlusion(n=40 if quick else 200, seed=seed + 2)
+        ids = run_ids(sequences=2 if quick else 8, frames=10, seed=seed + 1)
     if json_out:
         for r in results:
             print_json(r)
+        for r in occ:
+            print_json({"case": "occlusion", **r})
+        for r in ids:
+            print_json({"case": "ids", **r})
         return
     from rich.table import Table
 
@@ -76,6 +82,33 @@ def vision(
     print_rich_table(tab)
     for note in NOTES:
         console.print(note)
+    tab = Table(title="occluded patterns (targets: <= 30 % hidden found >= 90 %, error < 3 sigma)")
+    for col in ("occluder", "grey", "hidden", "frames", "found", "max err/sigma", "err med %"):
+        tab.add_column(col)
+    for r in occ:
+        tab.add_row(
+            r["occluder"], f"{r['level']:g}", r["hidden"], str(r["frames"]),
+            f(r["found"], ".2f"), f(r["max_sigma"], ".2f"), f(r["err_median_pct"], ".3f"),
+        )  # fmt: skip
+    print_rich_table(tab)
+    tab = Table(title="ID reads, 0.18 m at 640x480 (targets: >= 95 % to 3 m, >= 80 % to 4.5 m)")
+    for col in ("dist m", "blur px", "motion px", "noise", "dets", "single", "tracked", "wrong"):
+        tab.add_column(col)
+    for r in ids:
+        tab.add_row(
+            f"{r['distance_m']:g}", f"{r['blur_sigma_px']:g}", f"{r['motion_px']:g}",
+            f"{r['noise']:g}", str(r["detections"]), f(r["read_single"], ".2f"),
+            f(r["read_tracked"], ".2f"), str(r["wrong_single"] + r["wrong_tracked"]),
+        )  # fmt: skip
+    print_rich_table(tab)
+    tab = Table(
+        title="WhyCon (C++ -O2) on comparable frames, as measured when the targets were set"
+    )
+    tab.add_column("figure")
+    tab.add_column("WhyCon")
+    for k, v in WHYCON.items():
+        tab.add_row(k, v)
+    print_rich_table(tab)
 
 
 @app.command("render")
