@@ -27,7 +27,7 @@ def test_camera_stats_line_is_read_back(tmp_path):
 
 
 def test_cpu_summary_per_frame_of_each_part():
-    from gcs.cli.bench_onboard import cpu_summary
+    from gcs.bench.onboard import cpu_summary
 
     r = {
         "sim_cpu_cores": 0.3,

@@ -87,7 +87,7 @@ def test_basic_fss_against_itself_is_a_basin_lottery_per_seed():
 
 
 def test_fss_seeds_reports_the_mean_ratio_and_the_control(monkeypatch):
-    from gcs.cli import bench_planners
+    from gcs.bench import planners as bench_planners
 
     cfg, _prm, _ = _setup()
     real = runner.run_fss
@@ -98,7 +98,7 @@ def test_fss_seeds_reports_the_mean_ratio_and_the_control(monkeypatch):
             update={"params": {**prm, "iterations": 3}})}), *a, **k)  # fmt: skip
 
     monkeypatch.setattr(runner, "run_fss", short)
-    r = bench_planners._fss_seeds(SCEN, 3, first=5)
+    r = bench_planners.fss_seeds(SCEN, 3, first=5)
     runs = [short(cfg.model_copy(update={"seed": s})) for s in (5, 6, 7)]
     tang = np.array([x["best_cost"] for x in runs])
     basic = np.array([x["basic_best_cost_same_iterations"] for x in runs])
