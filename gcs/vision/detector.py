@@ -173,7 +173,7 @@ class DetectorParams:
     outlier_sigma: float = 3.5
     recover_occluded: bool = True
     max_occluded: float = 0.4
-    occlusion_cov: float = 3.0
+    occlusion_cov: float = 5.0
     extra_thresholds: int = 0
     read_ids: bool = True
     blur_correction: bool = True
