@@ -85,7 +85,7 @@ def run_bench(frames: int = 300, unique: int = 30, seed: int = 0, noise_std: flo
     from gcs.clock import SimClock
     from gcs.experiments.hover import default_vehicle
     from gcs.geometry import rotation_zyx
-    from gcs.onboard.camera_frame import Frame
+    from gcs.onboard.camera_frame import CameraFrame
     from gcs.onboard.failsafe import Mode
     from gcs.onboard.loop import OnboardLoop
     from gcs.onboard.process import TargetFirstDetector, make_detector
@@ -128,7 +128,7 @@ def run_bench(frames: int = 300, unique: int = 30, seed: int = 0, noise_std: flo
     lat, used = [], 0
     for k in range(frames + 10):
         clock.advance(1 / 30)
-        info = loop.on_frame(Frame(imgs[k % unique], clock.now(), k))
+        info = loop.on_frame(CameraFrame(imgs[k % unique], clock.now(), k))
         if k >= 10:  # after warm-up (numba compilation, first full-image search)
             lat.append(info.latency_s)
             used += info.used is not None

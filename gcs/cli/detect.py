@@ -30,11 +30,11 @@ LIVE_SCHEMES = ("v4l2:", "sim://")
 
 
 def _live_frames(url: str, frames: int):
-    """vision.frames.Frame items read from the camera at ``url`` (``frames`` = 0: until
+    """vision.frames.ImageFrame items read from the camera at ``url`` (``frames`` = 0: until
     Ctrl-C); a camera that stops raises LinkError (one line, exit 1)."""
     from gcs.clock import WallClock
     from gcs.onboard.camera_source import open_camera
-    from gcs.vision.frames import Frame
+    from gcs.vision.frames import ImageFrame
 
     cam = open_camera(url, WallClock())
     try:
@@ -46,7 +46,7 @@ def _live_frames(url: str, frames: int):
                     return
                 continue  # a dropped frame
             n += 1
-            yield Frame(url, f.seq, f.gray)
+            yield ImageFrame(url, f.seq, f.gray)
     except KeyboardInterrupt:
         return
     finally:

@@ -161,7 +161,7 @@ def checksum(data: bytes) -> bytes:
 
 
 @dataclass(frozen=True, slots=True)
-class Frame:
+class MkFrame:
     """One decoded frame: address (0..25), command character, payload (decoded, padded)."""
 
     address: int
@@ -182,7 +182,7 @@ def encode_frame(address: int, command: str, payload: bytes = b"") -> bytes:
     return head + checksum(head) + b"\r"
 
 
-def decode_frame(raw: bytes) -> Frame:
+def decode_frame(raw: bytes) -> MkFrame:
     """Decode one complete frame (``#`` ... ``\\r``); raises FrameError naming the problem."""
     raw = bytes(raw)
     if len(raw) < 6:
@@ -197,7 +197,7 @@ def decode_frame(raw: bytes) -> Frame:
     addr = body[1] - ord("a")
     if not 0 <= addr <= 25:
         raise FrameError(f"bad address character {chr(body[1])!r}")
-    return Frame(addr, chr(body[2]), decode_base64(body[3:]))
+    return MkFrame(addr, chr(body[2]), decode_base64(body[3:]))
 
 
 @dataclass
@@ -240,9 +240,9 @@ class FrameParser:
         self._buf.clear()
         self._in_frame = False
 
-    def feed(self, data: bytes) -> list[Frame]:
+    def feed(self, data: bytes) -> list[MkFrame]:
         """Consume ``data``; return the frames it completed, in order."""
-        out: list[Frame] = []
+        out: list[MkFrame] = []
         for byte in data:
             if not self._in_frame:
                 if byte == START:
@@ -271,7 +271,7 @@ class FrameParser:
                 self._drop(length=True)
         return out
 
-    def _finish(self) -> Frame | None:
+    def _finish(self) -> MkFrame | None:
         raw = bytes(self._buf)
         # '#', addr, cmd, data (multiple of 4), crc1, crc2, '\r'
         if len(raw) < 6 or (len(raw) - 6) % 4:
@@ -310,8 +310,8 @@ class VersionRequest:
     COMMAND: ClassVar[str] = "v"
     address: int = Address.FLIGHTCTRL
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND)
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND)
 
 
 @dataclass(frozen=True, slots=True)
@@ -360,8 +360,8 @@ class VersionInfo:
             + tail
         )
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND, self.payload())
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND, self.payload())
 
     @classmethod
     def decode(cls, payload: bytes, address: int = Address.FLIGHTCTRL) -> VersionInfo:
@@ -433,8 +433,8 @@ class ExternControl:
             0,
         )
 
-    def frame(self, layout: ExternLayout, address: int = Address.FLIGHTCTRL) -> Frame:
-        return Frame(address, self.COMMAND, self.payload(layout))
+    def frame(self, layout: ExternLayout, address: int = Address.FLIGHTCTRL) -> MkFrame:
+        return MkFrame(address, self.COMMAND, self.payload(layout))
 
     @classmethod
     def decode(cls, payload: bytes, layout: ExternLayout) -> ExternControl:
@@ -458,8 +458,8 @@ class ExternControlAck:
     frame_id: int
     address: int = Address.FLIGHTCTRL
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND, bytes((self.frame_id & 0xFF,)))
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND, bytes((self.frame_id & 0xFF,)))
 
     @classmethod
     def decode(cls, payload: bytes, address: int = Address.FLIGHTCTRL) -> ExternControlAck:
@@ -484,8 +484,8 @@ class DebugRequest:
     def interval_s(self) -> float:
         return self.interval_10ms / 100.0
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND, bytes((_clamp(self.interval_10ms, 0, 255),)))
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND, bytes((_clamp(self.interval_10ms, 0, 255),)))
 
     @classmethod
     def decode(cls, payload: bytes, address: int = Address.FLIGHTCTRL) -> DebugRequest:
@@ -515,8 +515,8 @@ class DebugData:
         vals = [_clamp(v, -32768, 32767) for v in self.analog]
         return struct.pack("<BB32h", self.status[0] & 0xFF, self.status[1] & 0xFF, *vals)
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND, self.payload())
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND, self.payload())
 
     @classmethod
     def decode(cls, payload: bytes, address: int = Address.FLIGHTCTRL) -> DebugData:
@@ -533,8 +533,8 @@ class AnalogLabelRequest:
     index: int
     address: int = Address.FLIGHTCTRL
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND, bytes((_clamp(self.index, 0, 255),)))
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND, bytes((_clamp(self.index, 0, 255),)))
 
     @classmethod
     def decode(cls, payload: bytes, address: int = Address.FLIGHTCTRL) -> AnalogLabelRequest:
@@ -560,8 +560,8 @@ class AnalogLabel:
         raw = self.label.encode("latin-1", "replace")[:16].ljust(16, b" ")
         return bytes((self.index & 0xFF,)) + raw
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND, self.payload())
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND, self.payload())
 
     @classmethod
     def decode(cls, payload: bytes, address: int = Address.FLIGHTCTRL) -> AnalogLabel:
@@ -577,8 +577,8 @@ class Reset:
     COMMAND: ClassVar[str] = "R"
     address: int = Address.ANY
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND)
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND)
 
 
 @dataclass(frozen=True, slots=True)
@@ -594,8 +594,8 @@ class RedirectUart:
     target: int = NaviUart.FLIGHTCTRL
     address: int = Address.NAVICTRL
 
-    def frame(self) -> Frame:
-        return Frame(self.address, self.COMMAND, bytes((int(self.target) & 0xFF,)))
+    def frame(self) -> MkFrame:
+        return MkFrame(self.address, self.COMMAND, bytes((int(self.target) & 0xFF,)))
 
     @classmethod
     def decode(cls, payload: bytes, address: int = Address.NAVICTRL) -> RedirectUart:
@@ -617,7 +617,7 @@ Message = (
 )
 
 
-def decode_message(frame: Frame, layout: ExternLayout = ExternLayout.LEGACY) -> Message | Frame:
+def decode_message(frame: MkFrame, layout: ExternLayout = ExternLayout.LEGACY) -> Message | MkFrame:
     """Typed message for a known command, else the frame itself.
 
     ``layout`` selects the ExternControl structure (from :attr:`VersionInfo.extern_layout`).

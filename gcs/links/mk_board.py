@@ -271,7 +271,7 @@ class MikroKopterBoard:
         self._next_keepalive = 0.0
         self._debug_interval_s: float | None = None
         self._next_debug_renew = 0.0
-        self._listeners: list[Callable[[mk.Frame], None]] = []
+        self._listeners: list[Callable[[mk.MkFrame], None]] = []
         self._closed = False
         self._error: LinkError | None = None
         self._thread: threading.Thread | None = None
@@ -358,7 +358,7 @@ class MikroKopterBoard:
     def last_rx_time(self) -> float | None:
         return self._last_rx
 
-    def add_listener(self, fn: Callable[[mk.Frame], None]) -> None:
+    def add_listener(self, fn: Callable[[mk.MkFrame], None]) -> None:
         """Call ``fn(frame)`` (from the I/O thread) for every valid frame received."""
         self._listeners.append(fn)
 
@@ -438,7 +438,7 @@ class MikroKopterBoard:
         """Send the NaviCtrl ``u`` command so this line talks to the FlightCtrl behind it."""
         self._send(mk.RedirectUart(mk.NaviUart.FLIGHTCTRL).frame())
 
-    def send_raw(self, frame: mk.Frame) -> None:
+    def send_raw(self, frame: mk.MkFrame) -> None:
         self._send(frame)
 
     # ---------------------------------------------------------------- I/O
@@ -446,7 +446,7 @@ class MikroKopterBoard:
         self._frame_id = self._frame_id % 255 + 1  # 1..255, never 0
         return self._frame_id
 
-    def _send(self, frame: mk.Frame) -> None:
+    def _send(self, frame: mk.MkFrame) -> None:
         if self._closed:
             raise LinkError(f"{self.transport.url}: link is closed")
         self.transport.write(frame.encode())
@@ -483,7 +483,7 @@ class MikroKopterBoard:
                 self._next_debug_renew = now + DEBUG_RENEW_S
         return len(frames)
 
-    def _handle(self, f: mk.Frame) -> None:
+    def _handle(self, f: mk.MkFrame) -> None:
         now = self.clock.now()
         try:
             msg = mk.decode_message(f, self.layout)

@@ -1,4 +1,4 @@
-"""What every camera source gives: :class:`Frame` (a grey image with its capture time),
+"""What every camera source gives: :class:`CameraFrame` (a grey image with its capture time),
 :class:`SourceStats` and the :class:`CameraSource` protocol (:mod:`gcs.onboard.camera_source`
 opens them from URLs)."""
 
@@ -13,7 +13,7 @@ import numpy as np
 
 
 @dataclass(frozen=True)
-class Frame:
+class CameraFrame:
     """One camera frame: ``gray`` HxW uint8, ``time_s`` capture time on the onboard clock [s],
     ``seq`` the source's frame counter (gaps are dropped frames), ``source_time_s`` the same
     instant on the source's own clock where it has one (the simulated exposure time of
@@ -56,6 +56,6 @@ class CameraSource(Protocol):
     url: str
     stats: SourceStats
 
-    def read(self) -> Frame | None: ...
+    def read(self) -> CameraFrame | None: ...
 
     def close(self) -> None: ...

@@ -7,7 +7,7 @@ URLs (DESIGN.md "Endpoints are URLs")::
     path/to/folder/                       (images in name order; ?fps=30, ?loop=1)
     sim://HOST:PORT[?vehicle=SYSID]       (the simulator's camera stream, gcs.sim_vehicle)
 
-Each source returns :class:`Frame` (``gray``: HxW uint8; ``time_s``: capture time on the
+Each source returns :class:`CameraFrame` (``gray``: HxW uint8; ``time_s``: capture time on the
 source's clock [s]; ``seq``: frame counter of the source) from :meth:`CameraSource.read`, or None
 at the end of a file/folder.  Every source keeps :class:`SourceStats`: frames read, dropped
 (sequence gaps reported by the device/stream, or frames that could not be decoded) and the real
@@ -32,7 +32,7 @@ import numpy as np
 
 from gcs.clock import Clock, WallClock
 from gcs.errors import DataError, LinkError, UsageError
-from gcs.onboard.camera_frame import CameraSource, Frame, SourceStats
+from gcs.onboard.camera_frame import CameraFrame, CameraSource, SourceStats
 from gcs.onboard.sim_camera import SimCameraSource
 from gcs.onboard.v4l2 import V4l2Source
 
@@ -125,7 +125,7 @@ class FileSource:
             ok, img = self.cap.read()
         return img if ok else None
 
-    def read(self) -> Frame | None:
+    def read(self) -> CameraFrame | None:
         img = self._next_image()
         if img is None:
             return None
@@ -142,7 +142,7 @@ class FileSource:
         else:
             t = t_nominal
         self.stats.add(t)
-        return Frame(_to_gray(img), t, k)
+        return CameraFrame(_to_gray(img), t, k)
 
     def close(self) -> None:
         if self.cap is not None:
@@ -168,7 +168,7 @@ FIRST_FRAME_TIMEOUT_S = 10.0
 """How long :func:`first_frame` waits for a camera's first frame [s, wall]."""
 
 
-def first_frame(camera: CameraSource, timeout_s: float = FIRST_FRAME_TIMEOUT_S) -> Frame:
+def first_frame(camera: CameraSource, timeout_s: float = FIRST_FRAME_TIMEOUT_S) -> CameraFrame:
     """The camera's first frame: failed reads (None from a source that has not ended: a camera
     still starting, one bad buffer) are retried for up to ``timeout_s``; a source that ends or
     stays silent raises LinkError naming it."""

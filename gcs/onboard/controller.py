@@ -7,7 +7,7 @@ Eq. (9) (paper notation)::
     U_D = L_P e_z + L_D de_z/dt + L_I ∫ e_z dτ
 
 Here, in the project's conventions (IMU frame I: x forward, y right, z down, horizontal — see
-:mod:`gcs.onboard.frames`; FRD angles: pitch > 0 nose up, roll > 0 right wing down):
+:mod:`gcs.onboard.coords`; FRD angles: pitch > 0 nose up, roll > 0 right wing down):
 
 * the error ``e = p_des - p`` [m] is *how far the vehicle must move*, in frame I.  For a pattern
   target, ``p_des - p = r - r_des`` where ``r`` is the measured pattern position relative to the

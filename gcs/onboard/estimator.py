@@ -1,6 +1,6 @@
 """Relative-position estimator: ring detections + PX4Flow velocity + sonar + IMU attitude.
 
-State (9, all in the odometry frame O of :mod:`gcs.onboard.frames`, NED-aligned by the board's
+State (9, all in the odometry frame O of :mod:`gcs.onboard.coords`, NED-aligned by the board's
 yaw, origin at start)::
 
     x = [p (3), v (3), r (3)]

@@ -38,11 +38,11 @@ import numpy as np
 
 from gcs.clock import Clock
 from gcs.config import FailsafeConfig, VehicleConfig
-from gcs.onboard.camera_frame import Frame
+from gcs.onboard.camera_frame import CameraFrame
 from gcs.onboard.controller import ControlOutput, PositionController
+from gcs.onboard.coords import odom_to_imu
 from gcs.onboard.estimator import Estimate, EstimatorParams, RelativeEstimator
 from gcs.onboard.failsafe import Failsafe, FailsafeInputs, Mode
-from gcs.onboard.frames import odom_to_imu
 from gcs.onboard.logs import ExperimentLog
 from gcs.onboard.px4flow import Px4FlowReader
 from gcs.onboard.relay import GroundRelay
@@ -586,7 +586,7 @@ class OnboardLoop:
         log.info("target changed: %s", tgt.describe())
 
     # ------------------------------------------------------------------ driving
-    def on_frame(self, frame: Frame) -> StepInfo:
+    def on_frame(self, frame: CameraFrame) -> StepInfo:
         """Process one camera frame and run a control step."""
         t_in = time.perf_counter()
         dets = self.detector(frame.gray) if self.detector is not None else []

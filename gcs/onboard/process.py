@@ -52,7 +52,7 @@ from gcs.clock import Clock, ReferenceClock, WallClock
 from gcs.config import BoardProtocol, VehicleConfig
 from gcs.errors import GcsError, LinkError, UsageError
 from gcs.links.signing import VehicleKey, read_key
-from gcs.onboard.camera_frame import CameraSource, Frame
+from gcs.onboard.camera_frame import CameraFrame, CameraSource
 from gcs.onboard.camera_source import first_frame, open_camera
 from gcs.onboard.failsafe import Mode
 from gcs.onboard.logs import ExperimentLog, TlogWriter
@@ -292,14 +292,14 @@ class _Mailbox:
 
     def __init__(self, slots: int = 2, t_start: float = -math.inf) -> None:
         self.cond = threading.Condition()
-        self.frames: deque[Frame] = deque()
+        self.frames: deque[CameraFrame] = deque()
         self.slots = slots
         self.t_start = t_start
         self.replaced = 0
         self.ended = False
         self.error: BaseException | None = None
 
-    def put(self, f: Frame) -> None:
+    def put(self, f: CameraFrame) -> None:
         with self.cond:
             if len(self.frames) >= self.slots:
                 old = self.frames.popleft()
@@ -307,7 +307,7 @@ class _Mailbox:
             self.frames.append(f)
             self.cond.notify()
 
-    def take(self, timeout: float) -> Frame | None:
+    def take(self, timeout: float) -> CameraFrame | None:
         """The oldest frame, waiting up to ``timeout`` [s, wall] for one (also after the
         camera ended: the wait paces the loop's odometry steps)."""
         with self.cond:

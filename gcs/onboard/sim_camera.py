@@ -42,7 +42,7 @@ import numpy as np
 
 from gcs.clock import Clock
 from gcs.errors import DataError, LinkError, UsageError
-from gcs.onboard.camera_frame import Frame, SourceStats
+from gcs.onboard.camera_frame import CameraFrame, SourceStats
 
 HEADER = struct.Struct("<4sIddIHHI")
 MAGIC = b"GCSF"
@@ -109,7 +109,7 @@ class SimCameraSource:
             got += k
         return True
 
-    def read(self) -> Frame | None:
+    def read(self) -> CameraFrame | None:
         """The next frame, or None when none began within ``timeout_s`` (module docstring)."""
         head = bytearray(HEADER.size)
         if not self._recv_into(memoryview(head), idle_ok=True):
@@ -128,7 +128,7 @@ class SimCameraSource:
         self._last_seq = seq
         t = t_sim + offset
         self.stats.add(t, gap)
-        return Frame(img, t, seq, t_sim)
+        return CameraFrame(img, t, seq, t_sim)
 
     def close(self) -> None:
         with contextlib.suppress(OSError):

@@ -1,7 +1,7 @@
 """What the onboard loop holds, and how the ground changes it.
 
 Targets turn the estimate (:class:`gcs.onboard.estimator.Estimate`, frame O) into the control
-error of eq. (9) in the IMU frame I (:mod:`gcs.onboard.frames`):
+error of eq. (9) in the IMU frame I (:mod:`gcs.onboard.coords`):
 ``e = p_des - p`` [m] and ``de = v_des - v`` [m/s].
 
 * :class:`PatternHold` — keep the pattern ``pattern_id`` (static, or a neighbour's) at
@@ -58,8 +58,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.errors import UsageError
+from gcs.onboard.coords import imu_to_odom, odom_to_imu
 from gcs.onboard.estimator import Estimate
-from gcs.onboard.frames import imu_to_odom, odom_to_imu
 
 DEFAULT_RELATIVE_M = (2.5, 0.0, 0.0)
 """A pattern target's default desired pattern position, frame I [m] (2.5 m straight ahead)."""

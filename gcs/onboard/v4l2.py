@@ -46,7 +46,7 @@ import numpy as np
 
 from gcs.clock import Clock
 from gcs.errors import LinkError, UsageError
-from gcs.onboard.camera_frame import Frame, SourceStats
+from gcs.onboard.camera_frame import CameraFrame, SourceStats
 
 log = logging.getLogger(__name__)
 
@@ -251,7 +251,7 @@ class V4l2Source:
         }
 
     # ------------------------------------------------------------------ reading
-    def read(self) -> Frame | None:
+    def read(self) -> CameraFrame | None:
         """The next frame, or None for a failed read (module docstring, failures)."""
         import cv2
 
@@ -273,7 +273,9 @@ class V4l2Source:
         self._seq += 1 + gap
         self.stats.add(t, gap)
         exp = float(self.cap.get(cv2.CAP_PROP_EXPOSURE) or 0.0)
-        return Frame(gray, t, self._seq, exposure_s=exp * UVC_EXPOSURE_UNIT_S if exp > 0 else None)
+        return CameraFrame(
+            gray, t, self._seq, exposure_s=exp * UVC_EXPOSURE_UNIT_S if exp > 0 else None
+        )
 
     def _frame_time(self, pos_ms: float, t_read: float) -> float:
         """The driver's timestamp on the source's clock, when it is on CLOCK_MONOTONIC (module

@@ -257,10 +257,10 @@ class FlightCtrlSim:
             except mk.FrameError:
                 self.counts["bad_payload"] = self.counts.get("bad_payload", 0) + 1
 
-    def _send(self, frame: mk.Frame) -> None:
+    def _send(self, frame: mk.MkFrame) -> None:
         self._out += frame.encode()
 
-    def _handle(self, f: mk.Frame) -> None:
+    def _handle(self, f: mk.MkFrame) -> None:
         now = self.clock.now()
         fc = mk.Address.FLIGHTCTRL
         if f.command == "R":
@@ -374,7 +374,7 @@ class FlightCtrlSim:
         vals = (gas + e_p, gas - e_p, gas - e_r, gas + e_r)
         return tuple(max(0, min(255, round(v))) for v in vals)
 
-    def _debug_frame(self, s: AirframeSample, thrust: float, now: float) -> mk.Frame:
+    def _debug_frame(self, s: AirframeSample, thrust: float, now: float) -> mk.MkFrame:
         lo, hi = self.scaling.gas_min, self.scaling.gas_max
         gas = round(lo + thrust * (hi - lo))
         hover_gas = round(lo + self.airframe.hover_thrust * (hi - lo))

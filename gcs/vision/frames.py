@@ -1,6 +1,6 @@
 """Reading images, image folders and videos as one sequence of grey frames.
 
-:func:`iter_frames` yields, in the order given, a :class:`Frame` per decoded frame or a
+:func:`iter_frames` yields, in the order given, a :class:`ImageFrame` per decoded frame or a
 :class:`BadInput` (with a one-line message naming the file and, for videos, the frame) per input
 that cannot be read, so a caller can report it and carry on with the next good frame.
 Folders are read in sorted file-name order (image files only); a folder without images is a
@@ -21,7 +21,7 @@ VIDEO_SUFFIXES = {".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v", ".mpg", ".mpe
 
 
 @dataclass(frozen=True)
-class Frame:
+class ImageFrame:
     """One grey frame: ``source`` (file path), ``index`` (frame number within a video, else 0)."""
 
     source: str
@@ -94,7 +94,7 @@ def decode_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndar
     return img
 
 
-def read_image(path: Path) -> Frame | BadInput:
+def read_image(path: Path) -> ImageFrame | BadInput:
     """One image file."""
     from gcs.errors import DataError
 
@@ -102,10 +102,10 @@ def read_image(path: Path) -> Frame | BadInput:
         img = decode_image(path)
     except DataError as e:
         return BadInput(str(path), 0, str(e))
-    return Frame(str(path), 0, to_gray(img))
+    return ImageFrame(str(path), 0, to_gray(img))
 
 
-def read_video(path: Path) -> Iterator[Frame | BadInput]:
+def read_video(path: Path) -> Iterator[ImageFrame | BadInput]:
     """Frames of a video file; an undecodable frame gives a BadInput and reading goes on."""
     cap = cv2.VideoCapture(str(path))
     try:
@@ -121,7 +121,7 @@ def read_video(path: Path) -> Iterator[Frame | BadInput]:
             if ok and img is not None:
                 got_any = True
                 misses = 0
-                yield Frame(str(path), index, to_gray(img))
+                yield ImageFrame(str(path), index, to_gray(img))
                 index += 1
                 continue
             if expected and index < expected and misses < 3:
@@ -153,7 +153,7 @@ def expand(paths: Iterable[str | Path]) -> Iterator[Path | BadInput]:
             yield path
 
 
-def iter_frames(paths: Iterable[str | Path]) -> Iterator[Frame | BadInput]:
+def iter_frames(paths: Iterable[str | Path]) -> Iterator[ImageFrame | BadInput]:
     """All frames of ``paths`` (images, folders, videos) as one sequence."""
     for item in expand(paths):
         if isinstance(item, BadInput):

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from gcs.config import ControllerConfig, ModelConfig, rotation_zyx
 from gcs.geometry import wrap_angle
 from gcs.onboard.controller import PositionController
-from gcs.onboard.frames import R_imu_body, R_odom_body, odom_to_imu
+from gcs.onboard.coords import R_imu_body, R_odom_body, odom_to_imu
 
 CFG = ControllerConfig()
 HOVER = ModelConfig().hover_thrust

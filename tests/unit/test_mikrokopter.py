@@ -134,7 +134,7 @@ def test_analog_label_roundtrip():
 def test_ack_and_unknown_command():
     ack = mk.decode_message(mk.decode_frame(mk.ExternControlAck(42).frame().encode()))
     assert ack == mk.ExternControlAck(42)
-    raw = mk.Frame(1, "z", b"\x01\x02")
+    raw = mk.MkFrame(1, "z", b"\x01\x02")
     assert mk.decode_message(mk.decode_frame(raw.encode())).command == "z"
 
 
@@ -212,7 +212,7 @@ def test_extern_control_roundtrip(nick, roll, yaw, gas, frame_id, cfg, layout):
 
 
 # A stream: valid frames, garbage, corrupted frames, cut anywhere into chunks.
-_frame_st = st.tuples(addresses, commands, st.binary(max_size=60)).map(lambda t: mk.Frame(*t))
+_frame_st = st.tuples(addresses, commands, st.binary(max_size=60)).map(lambda t: mk.MkFrame(*t))
 _item = st.one_of(
     st.tuples(st.just("ok"), _frame_st),
     st.tuples(st.just("garbage"), st.binary(min_size=1, max_size=30)),
@@ -231,7 +231,7 @@ def _garbage_safe(g: bytes) -> bytes:
 @given(st.lists(_item, max_size=25), st.data())
 def test_stream_with_garbage_split_reads_and_bad_crcs(items, data):
     stream = bytearray()
-    expected: list[mk.Frame] = []
+    expected: list[mk.MkFrame] = []
     n_bad = 0
     for kind, obj in items:
         if kind == "ok":
@@ -253,7 +253,7 @@ def test_stream_with_garbage_split_reads_and_bad_crcs(items, data):
     # split into random chunks
     cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=10)))
     parser = mk.FrameParser()
-    got: list[mk.Frame] = []
+    got: list[mk.MkFrame] = []
     prev = 0
     for c in [*cuts, len(stream)]:
         got += parser.feed(bytes(stream[prev:c]))
@@ -405,7 +405,7 @@ class _FakeBoardSide:
     def __init__(self, end):
         self.end = end
         self.parser = mk.FrameParser()
-        self.frames: list[mk.Frame] = []
+        self.frames: list[mk.MkFrame] = []
 
     def pump(self):
         while data := self.end.read(4096, timeout=0):
@@ -537,7 +537,7 @@ def test_sim_ignores_invalid_and_answers_version_and_labels():
         mk.ExternControl(roll=50, frame_id=0, config=0).frame(mk.ExternLayout.V2_13).encode()
     )
     sim.receive(b"garbage" + mk.version_request_frame() + mk.AnalogLabelRequest(9).frame().encode())
-    sim.receive(mk.Frame(2, "v").encode())  # NaviCtrl address: not for us
+    sim.receive(mk.MkFrame(2, "v").encode())  # NaviCtrl address: not for us
     out = [mk.decode_message(f) for f in _frames(sim.tick())]
     assert sim.mode == Mode.IDLE
     assert out == [mk.VersionInfo(2, 13, 11, 0, 0), mk.AnalogLabel(9, "Voltage [0.1V]".ljust(16))]

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.onboard.camera_frame import Frame
+from gcs.onboard.camera_frame import CameraFrame
 from gcs.onboard.process import _Mailbox
 
 
-def _f(k: int) -> Frame:
-    return Frame(np.zeros((2, 2), np.uint8), k / 30.0, k)
+def _f(k: int) -> CameraFrame:
+    return CameraFrame(np.zeros((2, 2), np.uint8), k / 30.0, k)
 
 
 def test_a_frame_behind_is_processed_late_not_dropped():

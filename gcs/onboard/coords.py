@@ -1,4 +1,5 @@
-"""Frame helpers of the onboard process (paper Sect. 4.1, Fig. 4).
+"""Coordinate frames of the onboard process and the rotations between them (paper Sect. 4.1,
+Fig. 4).
 
 Frames (DESIGN.md): camera optical C (x right, y down, z forward), body B (FRD), the *IMU frame*
 I of the paper and the odometry frame O.
