@@ -73,9 +73,9 @@ def test_against_simulator(sim, tmp_path, monkeypatch):
     p = gcs("status", "--json", "--expect", "2", "--wait", "5", *c)
     alts = [r["altitude_m"] for r in json.loads(p.stdout)["vehicles"]]
     assert all(a > 0.5 for a in alts), alts
-    # a flying vehicle refuses a plain disarm: reported per vehicle, exit 1
+    # a flying vehicle refuses a plain disarm: one error line with the reason, exit 1, no table
     p = gcs("disarm", "--sysid", "1", *c)
-    assert p.returncode == 1 and "DENIED" in p.stdout
+    assert p.returncode == 1 and "refused: DENIED" in p.stderr and not p.stdout
     p = gcs("land", "--all", "--wait", "2.5", *c)
     assert p.returncode == 0, p.stderr
 
