@@ -126,6 +126,7 @@ class VehicleCore:
         send: SendFn,
         destinations: list[Addr] | None = None,
         clock_wall: Callable[[], float] | None = None,
+        peer_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.world = world
         self.i = index
@@ -133,6 +134,7 @@ class VehicleCore:
         self._send_fn = send
         self.destinations: list[Addr] = list(destinations or [])
         self._wall = clock_wall or time.time
+        self._peer_clock = peer_clock
         self._wall0 = self._wall() - world.t
         hover = float(world.params.hover_thrust[index])
         self.params = ParamStore(
@@ -150,7 +152,9 @@ class VehicleCore:
         self.keys.signer.attach(self.mav)
         self._tx_seq: dict[Addr, int] = {}
         """The next sequence number per destination (:meth:`encode`)."""
-        # telemetry peers: admitted by a valid frame, alive, bounded (gcs.links.mav.peers)
+        # telemetry peers: admitted by a valid frame, alive, bounded (gcs.links.mav.peers);
+        # alive is judged on the real clock: a GCS heartbeats at 1 Hz of real time, whatever
+        # the simulator's speed
         self.peer_table = PeerTable(
             self._new_parser, timeout_s=opts.peer_timeout_s, max_peers=opts.max_peers
         )
@@ -241,7 +245,10 @@ class VehicleCore:
         return out
 
     def _forget_link(self, addr: Addr) -> None:
-        """An expired peer's per-link message intervals go with it."""
+        """An expired peer's per-link message intervals go with it (a configured destination
+        is a link of its own, like a PX4 MAVLink instance, and keeps them)."""
+        if addr in self.destinations:
+            return
         self.link_intervals.pop(addr, None)
         self._link_due.pop(addr, None)
 
@@ -259,7 +266,7 @@ class VehicleCore:
             self.peer_table.replace_parser(addr)
             return
         valid = any(m.get_type() != "BAD_DATA" for m in msgs)
-        self.peer_table.parsed(addr, p, valid, self._wall())
+        self.peer_table.parsed(addr, p, valid, self._peer_clock())
         for m in msgs:
             try:
                 self._dispatch(m, addr)

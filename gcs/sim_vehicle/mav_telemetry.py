@@ -67,7 +67,7 @@ class TelemetryService(VehicleCore):
         if self.silent:
             return
         t = self.world.t
-        self.peer_table.expire(self._wall())
+        self.peer_table.expire(self._peer_clock())
         links = self.link_intervals
         targets = self.targets() if links else None
         for msgid, iv in self.intervals.items():

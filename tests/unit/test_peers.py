@@ -29,7 +29,7 @@ class Clock:
 def _vehicle(**kw):
     w, sent, clock = World.simple(1), [], Clock()
     v = MavlinkVehicle(w, 0, VehicleOptions(sysid=1, **kw), lambda d, a: sent.append((d, a)),
-                       [], clock_wall=clock)  # fmt: skip
+                       [], peer_clock=clock)  # fmt: skip
     return w, v, sent, clock
 
 
@@ -92,3 +92,21 @@ def test_ground_keeps_no_state_per_spoofed_address():
         while gs.bad_data == 0 and time.monotonic() < end:  # the reader got the garbage too
             time.sleep(0.01)
         assert len(gs._senders) == 1 and gs.bad_data > 0
+
+
+def test_a_configured_destination_keeps_its_link_intervals_when_silent():
+    w, sent, clock = World.simple(1), [], Clock()
+    v = MavlinkVehicle(w, 0, VehicleOptions(sysid=1, peer_timeout_s=5.0),
+                       lambda d, a: sent.append((d, a)), [GCS], peer_clock=clock)  # fmt: skip
+    src = mv.MAVLink(None, 255, 190)
+    v.receive(src.command_long_encode(
+        1, 1, mv.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mv.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0
+    ).pack(src), GCS)  # fmt: skip
+    clock.t += 60.0  # silent far beyond the peer timeout
+    sent.clear()
+    for _ in range(round(1.0 / w.dt)):
+        w.step()
+        v.tick()
+    attitude = [d for d, a in sent if a == GCS and d[7] == mv.MAVLINK_MSG_ID_ATTITUDE]
+    assert v.link_intervals[GCS] == {mv.MAVLINK_MSG_ID_ATTITUDE: -1.0} and attitude == []
+    assert any(a == GCS for _, a in sent)  # the rest of the stream still goes there
