@@ -2,7 +2,8 @@
 
 Implements the system of Saska et al., "System for deployment of groups of unmanned micro
 aerial vehicles in GPS-denied environments using onboard visual relative localization",
-Autonomous Robots 2016.  See DESIGN.md (shared) for the package map.
+Autonomous Robots 2016.  The package map, the import rule and the conventions are in
+docs/ARCHITECTURE.md.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -1,4 +1,4 @@
-"""One clock abstraction for the whole system (DESIGN.md, "Time").
+"""One clock abstraction for the whole system (docs/ARCHITECTURE.md, "Conventions": time).
 
 Control, estimation and planning code never reads the wall clock and never sleeps on it: it
 takes a :class:`Clock` and asks it for the time.  Processes that talk to real hardware use

@@ -1,7 +1,7 @@
 """Typed, validated models of the ``hil_configs`` TOML files (vehicles and scenarios).
 
 Every physical quantity carries its unit in the field name (``_m``, ``_s``, ``_deg``, ``_kg``,
-``_n``, ``_hz``) or in the field's description.  Frames: body FRD, world NED (DESIGN.md).
+``_n``, ``_hz``) or in the field's description.  Frames: body FRD, world NED (docs/ARCHITECTURE.md).
 Relative paths in a file resolve against that file's folder.
 
 Loading never raises a traceback at the user: :func:`load_vehicle`, :func:`load_scenario` and

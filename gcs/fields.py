@@ -1,7 +1,7 @@
 """The signal field of virtual transmitters, eq. (13): one pure implementation shared by the
 planners (``gcs.planners.fields`` re-exports it) and the simulator's field sensor
-(``gcs.sim_vehicle.sensors.FieldSensor``), so it sits at the package root (DESIGN.md: the
-simulator must not import the planners).
+(``gcs.sim_vehicle.sensors.FieldSensor``), so it sits at the package root (docs/ARCHITECTURE.md:
+the simulator must not import the planners).
 
     F(x_i) = sum_j  P_j / |x_i - s_j|^2            (paper eq. 13 has P_j = 1)
 

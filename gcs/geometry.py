@@ -1,4 +1,4 @@
-"""Rotations and angles shared by every package (one home; DESIGN.md conventions).
+"""Rotations and angles shared by every package (one home; docs/ARCHITECTURE.md conventions).
 
 Conventions: aerospace ZYX Euler angles (yaw about z, then pitch about y, then roll about x),
 body FRD, world NED, quaternions as (w, x, y, z) in MAVLink's order, angles in radians.

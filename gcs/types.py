@@ -1,4 +1,4 @@
-"""Small shared types that cross package boundaries (DESIGN.md, "Packages").
+"""Small shared types that cross package boundaries (docs/ARCHITECTURE.md, "Packages").
 
 Frames: camera optical (x right, y down, z forward), body FRD, world/odometry NED.  Units SI.
 """
@@ -91,7 +91,7 @@ class BoardTelemetry:
 
 @runtime_checkable
 class FlightBoard(Protocol):
-    """One interface over the MikroKopter FlightCtrl and a MAVLink autopilot (DESIGN.md, links).
+    """One interface over the MikroKopter FlightCtrl and a MAVLink autopilot (docs/ARCHITECTURE.md, packages).
 
     Implementations live in ``gcs.links``; the onboard loop only sees this protocol.
     """

@@ -11,7 +11,7 @@ delay replay), the failsafe step, eq. (9), and ``send_setpoint`` to an in-memory
 from a grey frame in memory to a setpoint handed to the board.  Camera capture and the serial /
 UDP write are outside (they are I/O, measured by the link benchmarks).
 
-``--processes N``: the issue's "N onboard processes plus the simulator in real time without
+``--processes N``: the target "N onboard processes plus the simulator in real time without
 missed frames" — ``gcs sim`` and N ``gcs onboard run`` processes through
 :mod:`gcs.experiments.launch` (:func:`gcs.experiments.hover.bench_processes`).
 """

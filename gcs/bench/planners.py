@@ -54,7 +54,7 @@ def fss_seeds(scenario: Path, seeds: int, first: int = 0) -> dict[str, Any]:
     """The cost target over scenario seeds first..first+seeds-1: tangible vs basic FSS, each run with
     the scenario's parameters (the same for both) and that seed.
 
-    Issue 9's target is read over the seeds: the tangible's mean best cost within 10 % of the
+    The cost target is read over the seeds: the tangible's mean best cost within 10 % of the
     basic's (``mean_ratio``).  Per seed the pairing is a lottery on maps with two basins — a
     run's basin is set by its first random moves — so the per-seed fraction within 10 % is
     reported next to a **control**: the basic FSS against itself with seed s + 10000

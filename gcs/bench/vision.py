@@ -430,7 +430,7 @@ def run_vision(quick: bool = False, seed: int = 1) -> list[dict]:
     det = RingDetector(cam, geo)
     na = 150 if quick else 600
     for pid_mode in ("plain", "id"):
-        # the issue's bands; the sensor model's 99 % detection range
+        # the accuracy targets' bands; the sensor model's 99 % detection range
         # (SensorModel.reliable_range_m) ends at 5.5 m for this camera and pattern
         for lo, hi in ((0.5, 3.0), (3.0, 5.5)):
             tally = _Tally()

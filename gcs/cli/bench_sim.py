@@ -30,7 +30,7 @@ def bench_sim(
         "realistic", "--camera-model", help="Simulated cameras: realistic | sharp."
     ),
 ) -> None:
-    """Measure the simulator against the issue's targets."""
+    """Measure the simulator against its targets (docs/BENCHMARKS.md)."""
     if camera_model not in ("realistic", "sharp"):
         raise UsageError(f"--camera-model {camera_model}: expected realistic or sharp")
     cases = {c.strip() for c in only.split(",") if c.strip()}

@@ -15,7 +15,7 @@ talks only through the real protocols:
    follower 2 follower 1's (``pattern:2@…``) — using only their cameras.  Each vehicle carries
    its ring on a 0.25 m mast (body FRD ``(0, 0, -0.25)``), facing backward: mounted lower, the
    simulator's body occluder (a 0.1 m sphere) hides the ring's lower half from behind and the
-   detector never finds it (the reason the first version of this demo never tracked);
+   detector never finds it;
 3. the ground station (this process) on a free UDP port that the onboard computers
    (component 191) and the simulated autopilots (component 1) send to: a live view (a row
    per vehicle: onboard mode, height, patterns seen, camera distance to the followed

@@ -1,4 +1,4 @@
-"""``gcs pattern make``: printable ring patterns at true scale (issue 3, item 4)."""
+"""``gcs pattern make``: printable ring patterns at true scale."""
 
 from __future__ import annotations
 

@@ -61,8 +61,8 @@ class SwarmFlightOptions:
     visual_anchor: bool = True
     # FSS neighbours in camera view (docs/PLANNERS.md "Flights in the simulator"):
     # "view" = yaw set-points from constraints.view_yaws along each move (turn first, one yaw per
-    # move where one keeps the neighbours in view); "centroid" = the old rule (face the
-    # neighbours' centroid in the target configuration, hold it during the move)
+    # move where one keeps the neighbours in view); "centroid" = face the neighbours'
+    # centroid in the target configuration and hold it during the move (no view check)
     yaw_mode: str = "view"
     view_margin_deg: float = 10.0  # a yaw keeping every neighbour this far inside the FOV is
     #                                 good enough: among those the smallest turn
@@ -309,7 +309,7 @@ class SwarmPilot:
         ``view_yaws``; waits the turn at the onboard slew rate ``YAW_SLEW_RAD_S``), then moves
         with the profile's yaw at the same path point as its position set-point — one yaw for
         the whole move unless no single yaw keeps its neighbours in view (the move then lasts
-        long enough for the turns).  Without ``view_sensors`` (no cameras given) the old rule:
+        long enough for the turns).  Without ``view_sensors`` (no cameras given):
         face the neighbours' centroid in the *target* configuration
         (gcs.planners.fss.face_neighbours_yaw) and hold it.  Without ``face`` no yaw is sent.
         Before the move and every 0.5 s during it the visual anchor runs (if ``vision``)."""

@@ -1,5 +1,5 @@
-"""Planned missions flown in the simulator: formation (issue 8 item 7), tangible FSS and PSO
-coverage (issue 9 items 4, 5, 8).
+"""Planned missions flown in the simulator: formation, tangible FSS and PSO
+coverage (docs/PLANNERS.md, "Flights in the simulator").
 
 Every flight is the real stack: ``gcs sim`` + one ``gcs onboard run`` per vehicle, started by
 :class:`gcs.experiments.launch.Launch` (MAVLink boards, rendered ``sim://`` cameras, the real
@@ -206,7 +206,7 @@ class OdometryTap:
 
 
 class FieldTap:
-    """The vehicles' field-sensor samples (issue 9 item 3): ``NAMED_VALUE_FLOAT`` name
+    """The vehicles' field-sensor samples: ``NAMED_VALUE_FLOAT`` name
     ``"FIELD"`` from the autopilot component, ``time_boot_ms`` = measurement time in simulated
     ms (gcs.sim_vehicle.mavlink_vehicle), kept per sysid by a reader thread on a
     :class:`GroundStation` subscription (the ground client records no NAMED_VALUE_FLOAT state of

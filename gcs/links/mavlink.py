@@ -2,7 +2,7 @@
 and :class:`MavlinkBoard`, the :class:`gcs.types.FlightBoard` of a MAVLink autopilot driven by
 SET_ATTITUDE_TARGET (what the onboard loop uses on a PX4-class board).
 
-URLs are pymavlink connection strings (DESIGN.md): ``udpin:0.0.0.0:14540``,
+URLs are pymavlink connection strings (docs/ARCHITECTURE.md): ``udpin:0.0.0.0:14540``,
 ``udpout:127.0.0.1:14580``, ``tcp:host:port``, ``/dev/ttyUSB0`` (with ``baud``).
 
 Parameter values: integer parameters travel bytewise (PX4, advertised by

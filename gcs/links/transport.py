@@ -1,6 +1,6 @@
 """Byte transports: serial ports and pyserial URLs, ptys, and an in-memory pair for tests.
 
-Endpoints are written as pyserial understands them (DESIGN.md, "Endpoints are URLs"):
+Endpoints are written as pyserial understands them (docs/ARCHITECTURE.md, "Endpoints are URLs"):
 
 - a device path: ``/dev/ttyUSB0``, ``/dev/ttyACM0``, a pty slave such as ``/dev/pts/7``;
 - ``socket://host:port`` (raw TCP), ``rfc2217://host:port``;

@@ -1,6 +1,6 @@
 """Camera sources from URLs: grey uint8 frames with their capture times.
 
-URLs (DESIGN.md "Endpoints are URLs")::
+URLs (docs/ARCHITECTURE.md "Endpoints are URLs")::
 
     v4l2:/dev/video0?width=640&height=480&fps=60&format=GREY&buffers=4   (gcs.onboard.v4l2)
     path/to/video.avi | .mp4 | .mkv ...   (OpenCV VideoCapture; ?fps=30 overrides the file's rate)

@@ -1,7 +1,7 @@
 """Coordinate frames of the onboard process and the rotations between them (paper Sect. 4.1,
 Fig. 4).
 
-Frames (DESIGN.md): camera optical C (x right, y down, z forward), body B (FRD), the *IMU frame*
+Frames (docs/ARCHITECTURE.md): camera optical C (x right, y down, z forward), body B (FRD), the *IMU frame*
 I of the paper and the odometry frame O.
 
 * **I (IMU / heading frame)**: the body frame with roll and pitch removed — x forward and

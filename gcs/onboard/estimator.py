@@ -68,10 +68,10 @@ the later events in time order (a short state history with re-propagation).  Sam
 than the history are dropped and counted (``stats['too_late']``).
 
 *Implementation*: prediction and update are numba kernels (``cache=True``) with the formulas
-and product order of the numpy code they replaced (tests/unit/test_estimator_kernels.py: equal
+and product order of a plain numpy transcription (tests/unit/test_estimator_kernels.py: equal
 to ~1e-12, a whole run with replays to 1e-9); the state arrays are copy-on-write, so each
-history snapshot keeps references instead of copies.  This cut the estimator's CPU ~3x (it was
-~40 % of the onboard main thread, docs/BENCHMARKS.md "## Onboard").
+history snapshot keeps references instead of copies.  That costs a third of the numpy version's
+CPU, which is ~40 % of the onboard main thread (docs/ONBOARD.md, "Estimator").
 """
 
 from __future__ import annotations
@@ -96,9 +96,9 @@ _H_VIS[0, 6] = _H_VIS[1, 7] = _H_VIS[2, 8] = 1.0
 
 
 # ------------------------------------------------------------------------------ kernels
-# The filter's algebra as numba kernels (issue 6: ~40 % of the onboard main thread was the 9x9
-# numpy algebra, a few µs of interpreter and ufunc overhead per small product).  Same formulas,
-# same order of the products as the numpy code they replace (transcribed in
+# The filter's algebra as numba kernels (10 onboard processes share one machine: as numpy, the
+# 9x9 algebra is ~40 % of the onboard main thread, a few µs of interpreter and ufunc overhead
+# per small product).  Same formulas, same order of the products as the numpy transcription (in
 # tests/unit/test_estimator.py and compared there to ~1e-12); no fastmath.  They return new
 # arrays and never write into their inputs: the filter state is copy-on-write, so a history
 # snapshot can keep a reference instead of a copy.

@@ -1,4 +1,4 @@
-"""Run logs of the onboard process (issue 6, item 7).
+"""Run logs of the onboard process.
 
 * :class:`TlogWriter` — a MAVLink telemetry log in pymavlink's ``.tlog`` format: for each
   frame an 8-byte big-endian time stamp (POSIX microseconds, from the run's Clock

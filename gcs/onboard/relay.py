@@ -1,4 +1,4 @@
-"""MAVLink link to the ground (issue 6, item 6): the onboard process as a companion computer.
+"""MAVLink link to the ground: the onboard process as a companion computer.
 
 The process is component ``MAV_COMP_ID_ONBOARD_COMPUTER`` (191) of its vehicle's system id and
 speaks MAVLink 2 through pymavlink on ``VehicleConfig.ground.url``.  It sends:

@@ -1,6 +1,6 @@
 """V4L2 cameras through OpenCV's capture API (``cv2.VideoCapture(device, cv2.CAP_V4L2)``).
 
-URL (DESIGN.md "Endpoints are URLs")::
+URL (docs/ARCHITECTURE.md "Endpoints are URLs")::
 
     v4l2:/dev/video0?width=640&height=480&fps=60&format=GREY&buffers=4
          [&exposure=..&auto_exposure=..&gain=..&retries=3]

@@ -646,8 +646,8 @@ class FormationPlanner:
         when the horizon N dt + M delta_max_s at 0.8 v_max would end clearly (> 25 %) short of
         the target (a turnaround: half a turning circle + the way back), so that the
         constraint "final point in the target region" of (11) can be met by the leg's initial
-        plan (then with 20 % to spare).  Without it every start of a turnaround's plan was
-        infeasible, so all of the multi-start ran (up to 440 ms)."""
+        plan (then with 20 % to spare).  Without it every start of a turnaround's plan is
+        infeasible, so all of the multi-start runs (up to 440 ms)."""
         p = self.prm
         need = (self._pursuit_length(x0, target, 0) / (0.8 * self.vmax)
                 - p.n_short * p.dt_s) / p.n_long  # fmt: skip

@@ -39,17 +39,17 @@ dropped and counted as skipped, so clients get frames in exposure order); an exp
 than ``MAX_EXPOSURE_AGE_PERIODS`` frame periods when a slot frees up.  So a render worker
 descheduled for a few tens of milliseconds delivers its backlog a little late instead of
 losing frames, while under sustained overload the latency stays bounded and each camera keeps
-its newest exposures (before, a camera kept only its newest due exposure: any delay longer than
-the time to the next exposure skipped a frame).  The camera served least recently goes first,
+its newest exposures (keeping only a camera's newest due exposure would turn any delay longer
+than the time to the next exposure into a skipped frame).  The camera served least recently goes first,
 so an overloaded machine lowers every camera's rate evenly.  Each worker runs in a session
 of its own (``os.setsid``): with Linux's session autogroups (on here and on most desktops and
 CI machines) the CPU is shared between *sessions* first, so workers inside the simulator's
 session split that one share with physics and telemetry, while every onboard process (the
-launcher starts each in its own session) had a full share — in a 10-process run the
-simulator's ~0.9 core of physics + rendering competed as one process against each 0.06-core
-onboard, and the cameras lost frames whenever the onboards and other jobs woke together.  In
-their own sessions the workers get a share each, like any other process, and the simulator
-thread keeps its own share (what ``WORKER_NICE`` inside the session was for).  With ``render_workers=0`` frames are
+launcher starts each in its own session) has a full share — in a 10-process run the
+simulator's ~0.9 core of physics + rendering would compete as one process against each
+0.06-core onboard, and the cameras would lose frames whenever the onboards and other jobs wake
+together.  In their own sessions the workers get a share each, like any other process, and the
+simulator thread keeps its own share (``WORKER_NICE`` protects it where workers must share it).  With ``render_workers=0`` frames are
 rendered inline in the simulator thread, every due exposure, at the cost of the physics rate.
 
 Determinism.  A frame's pixels are a pure function of (world seed, sysid, exposure index k,

@@ -15,7 +15,7 @@ Two classes:
   with NAK), TIMESYNC.  It is transport-agnostic: feed it datagrams with
   :meth:`MavlinkVehicle.receive` and give it a ``send(data, addr_or_None)`` callable.
 
-Field sensor (issue 9 item 3; :class:`gcs.sim_vehicle.sensors.FieldSensor`): when the world
+Field sensor (:class:`gcs.sim_vehicle.sensors.FieldSensor`): when the world
 has virtual transmitters, every new sample of vehicle i's field sensor is sent once, at the
 sensor's rate, as the standard ``NAMED_VALUE_FLOAT`` with ``name = "FIELD"``, ``value`` = the
 measured eq. (13) intensity (dimensionless, noise included) and ``time_boot_ms`` = the

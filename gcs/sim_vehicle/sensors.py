@@ -21,7 +21,7 @@ Documented choices where the real sensors are vaguer:
   ``integrated_y = ∫(ω_y + v_x/h) dt`` (MAVLink sign convention), plus the integrated gyro.
 * Sonar: slant range ``h / (cos roll cos pitch)`` with noise, valid between 0.3 m and 4.0 m
   (MaxBotix HRLV-EZ4 on the PX4Flow); out of range gives ``valid = False``.
-* Field sensor (paper Sect. 6.2, issue 9 item 3): the intensity of the scenario's virtual
+* Field sensor (paper Sect. 6.2): the intensity of the scenario's virtual
   transmitters, eq. (13), evaluated by :meth:`gcs.fields.SignalField.measure` (the planners'
   implementation) at the vehicle's *true* position, with its multiplicative (``noise_rel``) and
   additive (``noise_abs``) Gaussian noise drawn from this sensor's generator; rate, delay and

@@ -1,7 +1,7 @@
 """Run N simulated vehicles: the world, one flight-board server per vehicle, camera streams and
 faults, in real time or k× faster, until stopped (SIGINT/SIGTERM) or a duration elapses.
 
-Addressing follows PX4 SITL (DESIGN.md): vehicle k (MAVLink system id k, k = 1..N) listens on
+Addressing follows PX4 SITL (docs/ARCHITECTURE.md): vehicle k (MAVLink system id k, k = 1..N) listens on
 UDP ``HOST:bind_base_port+k-1`` (default 14580+k-1), sends to ``HOST:api_base_port+k-1``
 (14540+k-1, the API/offboard link) and ``HOST:gcs_port`` (14550), and answers whoever writes
 to it.  Its camera stream is at ``sim://HOST:camera_base_port+k-1``.

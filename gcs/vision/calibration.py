@@ -1,4 +1,4 @@
-"""Chessboard camera calibration (issue 3, item 5) with OpenCV.
+"""Chessboard camera calibration with OpenCV.
 
 Board: ``board = (columns, rows)`` *inner* corners (OpenCV's ``patternSize``; "9x6" is the usual
 A4 board of 10 x 7 squares), ``square_m`` the side of one square [m].  Corners are found with

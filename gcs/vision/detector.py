@@ -35,7 +35,7 @@ back at once; frames 2, 4, 6, ... take 128, 64, 192, ...), one threshold per fra
 WhyCon (``extra_thresholds`` more in the same frame if asked; each whole-image scan at another
 threshold costs a full scan), so a dark or bright scene is covered in a few frames.
 
-Decoys (issue 3: zero false positives on clutter, including dark discs with lighter holes of other
+Decoys (the target: zero false positives on clutter, including dark discs with lighter holes of other
 ratios).  The area ratio of the pixel counts is the true (d_i/d_o)^2 only when the threshold cuts
 both boundaries at half coverage.  A camera on a cluttered scene without patterns goes through
 the threshold search, and at a threshold near a decoy's black level its ring shrinks and its hole

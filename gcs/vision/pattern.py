@@ -34,8 +34,8 @@ CODE_R0_FRACTION, CODE_R1_FRACTION = 0.356, 0.627
 (to the white disc) and 0.22 R outside (to the outer edge).  Chosen on rendered frames (Caspa
 lens, blur 0.6 px, tilt <= 35 deg; docs/BENCHMARKS.md): a white cell closer than about one blur
 width to the white disc joins it in the inner flood fill (area-ratio test fails), one close to
-the outer edge breaks the outer boundary; with the earlier 0.557..0.852 layout (margins 0.147 R)
-only 51 % of ID patterns were detected at 4-5 m, with this one 98 %.  The price is a narrower
+the outer edge breaks the outer boundary; a 0.557..0.852 layout (margins 0.147 R) lets only
+51 % of ID patterns be detected at 4-5 m, this one 98 %.  The price is a narrower
 code ring: IDs are read out to ~3 m at 640x480 instead of ~3.5 m."""
 CODE_CELLS = 16
 MIN_DISTANCE = 4

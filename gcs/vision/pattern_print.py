@@ -1,4 +1,4 @@
-"""Printable ring patterns at true physical scale (issue 3, item 4).
+"""Printable ring patterns at true physical scale.
 
 The sheet shows the pattern exactly as :mod:`gcs.sim_vehicle.render` renders it and the
 detector expects it: a white paper disc of radius ``(1/2 + margin) d_o`` (its outline drawn as a

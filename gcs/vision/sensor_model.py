@@ -1,4 +1,4 @@
-"""Sensor model of the visual relative localization (paper Sect. 3.1; issue 3, item 7).
+"""Sensor model of the visual relative localization (paper Sect. 3.1).
 
 The operational space of one camera + pattern pair, for planners and the simulator's
 camera-less mode: field of view, maximum range, detection probability and expected error as
@@ -22,7 +22,7 @@ pixel units, serves every resolution and pattern size:
   the detection rate >= 99 %;
 * lateral error (perpendicular to the line of sight): ``sigma_lat = L * centre_sigma_px / f``;
 * **reliable range** ``f * d_o / reliable_d_px``: detection rate >= 99 % anywhere in the image,
-  tilted up to 35 deg (the issue's "inside the sensor model's range"); shorter than L_max, which
+  tilted up to 35 deg (the detection target's "inside the sensor model's range"); shorter than L_max, which
   is measured on the optical axis; the same for plain rings and ID patterns;
 * **ID range** ``f * d_o / id_read_d_px``: the ID is read (farther, a detection has no ID).
 

@@ -1,4 +1,4 @@
-"""Distribution (issue 7, item 9): the simulator, one onboard process and the ground side on
+"""Distribution: the simulator, one onboard process and the ground side on
 three separate "hosts" — network namespaces joined by veth pairs to a bridge in a fourth — and
 a short hover over the real protocols between them.
 

@@ -55,12 +55,11 @@ def test_formation_line_turns_through_180_deg_and_keeps_its_neighbours(tmp_path)
     # the line with side cameras out 2.5 m (to the first target 2.5 m north, 1.5 m west, clear of
     # the no-fly zones: the offline plan keeps 100 % visibility; via (2.5, 0) the shape contracts
     # at the cylinder and the plan itself sees 48 %) and back: the formation turns through 180 deg
-    # with the followers holding their neighbours' patterns.  A neighbour-velocity filter fed
-    # with frame-time stamps (a92a153) made the followers lose their patterns in the turns and
-    # land (formation_line reached 3 of 7 times); CI flew no turning formation then.  With the
-    # follow offsets re-sent only on changes > 2 cm, the turn's constant offsets let the
-    # followers' neighbour-velocity feed-forward settle on top of the ground's lag lead: they
-    # flew ~0.7 m ahead, lost their patterns and collided in every recorded flight (4 of 4).
+    # with the followers holding their neighbours' patterns.  It guards two ways to lose them in
+    # the turns: a neighbour-velocity filter fed with frame-time stamps (the followers land;
+    # docs/ONBOARD.md, "Following a moving neighbour"), and the neighbour-velocity feed-forward
+    # on top of the ground's lag lead (the followers fly ~0.7 m ahead, lose their patterns and
+    # collide; docs/PLANNERS.md, the formation flight).
     scen = scenario_copy(
         "formation_line.toml", tmp_path, targets_m="[[2.5, -1.5, -1.0], [0.0, 0.0, -1.0]]"
     )
@@ -81,10 +80,9 @@ def test_fss_flight_keeps_the_hard_limits_and_writes_fig26(tmp_path):
     assert d["inner_zone_violations"] == 0 and d["hard_range_violations"] == 0
     assert d["constraint_violations"] == 0 and d["collisions"] == 0 and d["crashed"] == []
     assert d["min_distance_m"] >= 0.6 and d["max_distance_m"] <= 2.8
-    # neighbours kept in camera view (issue 9 item 2) over the iterations (take-off and the
-    # move onto the start excluded), on the truth: 100 % in the runs of 2026-12-12 (40
-    # iterations: 97.1 %, 90.8 % with larger steps); before the fix (no cameras for the
-    # planner, centroid yaw held through the moves) 14 % over 6 iterations
+    # neighbours kept in camera view over the iterations (take-off and the move onto the start
+    # excluded), on the truth: 100 % in these short flights, ~98 % over 40 iterations; with no
+    # cameras for the planner and the centroid yaw held through the moves, 14 % over 6 iterations
     assert d["visibility_fraction"] >= 0.9, d["visibility_lost"]
     assert d["visibility_at_measurements"] >= 0.8 and d["visibility_moves"] >= 0.85
     run_dir = Path(d["run_dir"])

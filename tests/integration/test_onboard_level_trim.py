@@ -139,8 +139,8 @@ def test_trim_is_skipped_when_the_vehicle_is_already_airborne():
 
 def test_estimate_stays_on_the_ground_during_the_trim_and_the_take_off_does_not_overshoot():
     # at minimum thrust on the ground the thrust model alone would sink the height estimate
-    # "below the ground" (1.1 m in 0.5 s was seen); the take-off then climbed on a wrong
-    # estimate and overshot to 2.3 m (formation_passage followers lost their neighbours)
+    # "below the ground" (1.1 m in 0.5 s); the take-off would then climb on a wrong estimate
+    # and overshoot to 2.3 m (formation_passage followers lose their neighbours)
     cfg = default_vehicle()
     _w, _loop, _t, h, e = _fly(cfg, 6.0)
     est_down, heights = e[e[:, 2] == 1.0, 1], h[:, 1]

@@ -1,4 +1,4 @@
-"""Fault injection in the simulator, observed from the outside with pymavlink (issue 4, item 6):
+"""Fault injection in the simulator, observed from the outside with pymavlink:
 packet loss (from MAVLink sequence numbers), latency and jitter (message time stamps against the
 simulated clock), link outages and a vehicle that stops responding (nothing in the window,
 back after, commands in the window never obeyed), sensor dropouts (no OPTICAL_FLOW /

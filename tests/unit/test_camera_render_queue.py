@@ -1,4 +1,4 @@
-"""The simulator's render queue (issue 6: robust to short descheduling): while every render
+"""The simulator's render queue (robust to short descheduling): while every render
 slot is busy, due exposures wait and are rendered in order, one per camera at a time; an
 exposure is skipped only once it is older than ``MAX_EXPOSURE_AGE_PERIODS`` frame periods."""
 

@@ -278,9 +278,9 @@ def _clutter_stream(seed, n, pattern=None):
 
 
 def test_clutter_stream_without_reset_gives_no_false_positives():
-    # issue 3: before kernels.confirm these 2 x 180 frames gave 12 false positives (decoys
-    # accepted at thresholds far below their own mid grey, and small rings of other ratios
-    # before a darker surround), 4 with the mid-level re-test alone
+    # without kernels.confirm these 2 x 180 frames give 12 false positives (decoys accepted at
+    # thresholds far below their own mid grey, and small rings of other ratios before a darker
+    # surround), 4 with the mid-level re-test alone
     det = RingDetector(LENS, GEO, max_patterns=1)
     fps = []
     thresholds = set()

@@ -178,9 +178,9 @@ def test_flow_rotated_by_yaw_and_quality_gate():
 
 def test_without_target_id_any_confirmed_id_is_used():
     """target_id None means "any ID" (the class docstring): read IDs are used too, each only
-    once its own ID was confirmed in N frames, the one nearest the prediction when several
-    (before the fix only unread IDs, pattern_id None, were ever used: an odometry-hovering
-    vehicle relayed none of its neighbours' patterns)."""
+    once its own ID was confirmed in N frames, the one nearest the prediction when several (if
+    only unread IDs, pattern_id None, were used, an odometry-hovering vehicle would relay none
+    of its neighbours' patterns)."""
     est = RelativeEstimator(MOUNT.R_body_cam, MOUNT.position_m, EstimatorParams(), target_id=None)
     est.add_attitude(0.0, 0, 0, 0)
     used = [est.add_detections(k / 30, [det((0, 0, 2.5), pid=12)]) for k in range(4)]

@@ -1,6 +1,6 @@
-"""The estimator's numba kernels against the numpy formulas they replaced (issue 6, CPU per
-frame): the numpy code below is the filter's algebra as it was written before the kernels
-(plain transcriptions of the module docstring's model), run side by side with the kernels on
+"""The estimator's numba kernels against plain numpy formulas (CPU per frame): the
+numpy code below is the filter's algebra as a plain transcription of the module docstring's
+model, run side by side with the kernels on
 random inputs and through a whole filter run with late samples, re-initialisations and gating.
 """
 

@@ -1,4 +1,4 @@
-"""The simulator's field sensor (issue 9 item 3): eq. (13) of the scenario's virtual transmitters
+"""The simulator's field sensor: eq. (13) of the scenario's virtual transmitters
 at each vehicle's true position, with noise, rate, delay and dropouts; its MAVLink output
 (NAMED_VALUE_FLOAT "FIELD"); where the transmitters come from in a scenario."""
 

@@ -425,7 +425,7 @@ def test_planner_uses_the_true_polygon_not_its_enclosing_circle():
 
 def test_runner_with_a_polygon_no_fly_zone(tmp_path):
     # a scenario with a polygon no-fly zone through the runner (the --json dictionary and the
-    # plot): the all-pairs visibility check with polygons used to raise a broadcasting error
+    # plot): the all-pairs visibility check must broadcast polygons as it does cylinders
     from gcs.config import load_scenario
     from gcs.experiments import planner_output
 

@@ -280,8 +280,8 @@ def test_feasible_targets_projection_keeps_more_than_halving():
 
 def test_fly_back_is_bounded_and_goes_home():
     """A move ending inside the outer zone flies back to the start of the first move, at most
-    ``return_tries`` times (before: a fly-back that ended infeasible flew back to its own,
-    infeasible, start, without end)."""
+    ``return_tries`` times (so a fly-back that ends infeasible cannot fly back to its own,
+    infeasible, start without end)."""
     from gcs.planners.model import MavParams, State, TrackingGains
 
     lim = C.LocalizationLimits(range_soft_m=2.5, range_hard_m=2.8, fov_check=False)

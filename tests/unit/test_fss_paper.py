@@ -1,5 +1,5 @@
-"""The fss_paper scenario's FSS parameters (issue 9 cost target, docs/BENCHMARKS.md "fss_paper
-seeds"): the basic-FSS reference gets exactly the tangible FSS's parameters; and the step sweep's
+"""The fss_paper scenario's FSS parameters (the cost target, docs/PLANNERS.md "Steps of
+fss_paper"): the basic-FSS reference gets exactly the tangible FSS's parameters; and the step sweep's
 finding that larger early steps (0.7 -> 0.05 of the box) make the basic FSS find the map's
 global basin reliably (the tangible runs are too slow for a unit test; the bench and the seed
 table measure them)."""
@@ -66,14 +66,14 @@ def test_basic_fss_finds_the_global_basin_with_the_sweeps_large_steps():
     best = np.array(
         [fss.basic_fss_on_field(fieldf, p0, tp, np.random.default_rng(s)).best_f for s in range(40)]
     )
-    # global basin 0.1429 at (0, 0, -4) m, the other one 0.1673 (BENCHMARKS "fss_paper seeds");
+    # global basin 0.1429 at (0, 0, -4) m, the other one 0.1673 (docs/PLANNERS.md "Steps of fss_paper");
     # measured 35 of 40 with these steps (16 of 40 with the scenario's 0.3 -> 0.02, vol 0.02)
     assert (best < 0.15).sum() >= 32
     assert np.median(best) < 0.1435
 
 
 def test_basic_fss_against_itself_is_a_basin_lottery_per_seed():
-    # the control behind issue 9's cost target over seeds (docs/PLANNERS.md "The cost target"):
+    # the control behind the cost target over seeds (docs/PLANNERS.md "The cost target"):
     # the basic FSS on this map, run with two independent random streams per seed, agrees within
     # 10 % on only about 4 of 5 seeds (77.5 % of 0-79, 76.25 % of 100-179) although the two are
     # the same search — the basin a run ends in is set by its first random moves — while the

@@ -1,4 +1,4 @@
-"""MavlinkBoard keepalive (issue 6, CPU per frame): the last setpoint is re-sent only when no
+"""MavlinkBoard keepalive (CPU per frame): the last setpoint is re-sent only when no
 setpoint went out for a keepalive period, so a loop streaming at 30 Hz is not doubled by the
 20 Hz re-sends, and the stream never has a gap longer than the period."""
 

@@ -209,8 +209,8 @@ def test_param_encodings_round_trip(ptype, data):
 
 
 def test_known_encodings():
-    # the value in /work/shared/notes/mavsdk4.md: 4001 as a plain float reads back bytewise
-    # as 1165627392
+    # MAVSDK 4 sends an int32 4001 as the plain float 4001.0; read bytewise (the float's bits
+    # as an int32) that is 1165627392
     assert decode_param(float(4001), 6, "bytewise") == 1165627392
     bw = encode_param(4001, 6, "bytewise")
     assert struct.pack("<f", bw) == struct.pack("<i", 4001)

@@ -1,4 +1,4 @@
-"""The onboard process's frame mailbox (issue 6: robust to short descheduling): two slots,
+"""The onboard process's frame mailbox (robust to short descheduling): two slots,
 oldest first; a third frame pushes out the oldest and is counted."""
 
 from __future__ import annotations

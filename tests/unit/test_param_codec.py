@@ -81,7 +81,8 @@ def test_simulator_codec_bytewise_through_pymavlink(tv):
 
 
 def test_known_values():
-    # /work/shared/notes/mavsdk4.md: 4001 as a plain float reads back bytewise as 1165627392
+    # MAVSDK 4 sends an int32 4001 as the plain float 4001.0; read bytewise (the float's bits
+    # as an int32) that is 1165627392
     assert mp.decode_param(4001.0, mp.INT32, "bytewise") == 1165627392
     assert mp.encode_bits(4001, mp.INT32, "bytewise") == 0x0FA1
     assert mp.encode_bits(-1, mp.INT8, "bytewise") == 0xFF  # zero padded, not sign extended

@@ -1,4 +1,4 @@
-"""Message intervals per link in the simulated autopilot (issue 6: the onboard turns off the
+"""Message intervals per link in the simulated autopilot (the onboard turns off the
 streams it does not read without thinning the ground station's telemetry)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Neighbours kept in camera view (issue 9 item 2): the FOV margin, the yaw set-points of
+"""Neighbours kept in camera view (FSS flight): the FOV margin, the yaw set-points of
 ``constraints.view_yaws`` for the FSS flight, and the split visibility figures of
 ``gcs.experiments.flights.visibility_figures`` — hand-worked configurations."""
 
